@@ -1,0 +1,376 @@
+"""Typed, frozen configuration schema.
+
+One YAML file per experiment (``configs/*.yaml``) is parsed into :class:`Config`; dotted
+overrides from the command line (``--set gait.speed=0.5``) are applied on top. Every key is
+checked: an unknown key, a wrong type or an out-of-range value raises :class:`ConfigError`
+whose message is one line naming the key; the CLI prints it and exits with status 2.
+
+Defaults here are the package's defaults; ``configs/paper.yaml`` spells out the paper's setting.
+Where the paper is silent the chosen value is explained in a comment.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A config problem; ``str(err)`` is one line naming the key or file."""
+
+
+def _rng(lo=None, hi=None, lo_open=False, hi_open=False):
+    return {"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open}
+
+
+def f(default, **rng):
+    """A field with a default and an optional range (lo, hi, lo_open, hi_open)."""
+    if isinstance(default, (list, tuple)):
+        return field(default=tuple(default), metadata=rng)
+    return field(default=default, metadata=rng)
+
+
+# --------------------------------------------------------------------------- sections
+@dataclass(frozen=True)
+class ModelConfig:
+    # MJCF scene (robot + floor); relative paths are resolved against the package root.
+    path: str = "models/mexone/scene.xml"
+    # The six compensation joints of §3.2 ("ankle, knee and hip joints"): the sagittal
+    # joints of both legs, where a torque moves the ZMP along x most directly.
+    compensation_joints: tuple[str, ...] = (
+        "right_hip_pitch", "right_knee", "right_ankle_pitch",
+        "left_hip_pitch", "left_knee", "left_ankle_pitch",
+    )
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    timestep: float = f(0.002, lo=1e-4, hi=0.02)        # physics step [s]
+    substeps: int = f(1, lo=1, hi=50)                   # physics steps per control step
+    solver_iterations: int = f(2, lo=1, hi=100)
+    ls_iterations: int = f(4, lo=1, hi=100)
+
+
+@dataclass(frozen=True)
+class GaitConfig:
+    speed: float = f(0.60, lo=0.05, hi=2.0)             # m/s, paper §4
+    step_length: float = f(0.40, lo=0.02, hi=0.6)       # m, paper §4
+    clearance: float = f(0.075, lo=0.0, hi=0.2)         # m, swing-foot height, paper §4
+    dsp_fraction: float = f(0.2, lo=0.0, hi=0.8, lo_open=True)  # share of a step in double support
+    com_height: float = f(0.40, lo=0.1, hi=1.0)         # cart-table height [m] (bent-knee gait)
+    foot_spread: float = f(0.10, lo=0.0, hi=0.4)        # lateral distance of the two sole centres [m]
+    preview_time: float = f(1.6, lo=0.1, hi=5.0)        # preview horizon [s] (Kajita 2003)
+    control_dt: float = f(0.002, lo=1e-4, hi=0.05)      # reference table rate [s]
+    n_steps: int = f(6, lo=3, hi=40)                    # steps planned (the window is cut out mid-gait)
+    window_step: int = f(3, lo=1, hi=38)                # which step of the plan is the episode
+    arm_swing: float = f(0.0, lo=0.0, hi=1.0)           # shoulder pitch amplitude [rad]
+
+
+@dataclass(frozen=True)
+class GainsConfig:
+    # Closed-loop natural frequency wn [rad/s] and damping ratio per joint group; the CTC
+    # (eq. 3) decouples the joints, so Kp = wn^2, Kv = 2 zeta wn in acceleration units.
+    legs_wn: float = f(30.0, lo=0.0)
+    waist_wn: float = f(30.0, lo=0.0)
+    arms_wn: float = f(20.0, lo=0.0)
+    head_wn: float = f(20.0, lo=0.0)
+    hands_wn: float = f(20.0, lo=0.0)
+    base_wn: float = f(10.0, lo=0.0)
+    zeta: float = f(1.0, lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    form: Literal["projected", "paper"] = "projected"
+    gains: GainsConfig = field(default_factory=GainsConfig)
+    torque_limit_scale: float = f(1.0, lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class ModelErrorConfig:
+    # Relative errors of the estimated model Ĥ, ĥ, Ĵ (paper §3.1 "estimated values").
+    mass_rel: float = f(0.10, lo=0.0, hi=0.9)
+    com_rel: float = f(0.10, lo=0.0, hi=0.9)
+    inertia_rel: float = f(0.10, lo=0.0, hi=0.9)
+    seed: int = f(0, lo=0)                     # per-link errors drawn from this seed; -1: fixed sign
+    random: bool = True
+
+
+@dataclass(frozen=True)
+class InitConfig:
+    # Initial deviations of joint angles and velocities (§4: the same in all experiments).
+    joint_dev: float = f(0.03, lo=0.0, hi=0.5)     # rad, on the leg joints
+    vel_dev: float = f(0.10, lo=0.0, hi=5.0)       # rad/s
+    mode: Literal["fixed", "random"] = "fixed"     # fixed: one draw for all episodes (paper)
+    seed: int = f(1, lo=0)
+
+
+@dataclass(frozen=True)
+class FallConfig:
+    min_base_height: float = f(0.25, lo=0.0)       # m
+    max_tilt: float = f(0.6, lo=0.0, hi=math.pi)   # rad
+    min_body_height: float = f(0.015, lo=-1.0)     # m, any non-foot body below this: a non-sole contact
+
+
+@dataclass(frozen=True)
+class ActorConfig:
+    layout: Literal["full", "paper"] = "full"
+    input_scale_x: float = f(50.0, lo=0.0, lo_open=True)   # 1/m: ±0.02 m maps onto the sets' ±1
+    input_scale_y: float = f(50.0, lo=0.0, lo_open=True)
+    torque_scale: float = f(1.0, lo=0.0, lo_open=True)     # N·m per unit consequent
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    # Fig. 4 breakpoints [m]; see fuzzy.RewardParams for the rationale of the defaults.
+    x_small: float = f(0.010, lo=0.0, lo_open=True)
+    x_medium: float = f(0.020, lo=0.0, lo_open=True)
+    x_huge: float = f(0.040, lo=0.0, lo_open=True)
+    y_small: float = f(0.008, lo=0.0, lo_open=True)
+    y_medium: float = f(0.016, lo=0.0, lo_open=True)
+    y_huge: float = f(0.030, lo=0.0, lo_open=True)
+    good: float = f(-0.5, lo=-1.0, hi=0.0)
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    sigma_scale: float = f(0.5, lo=0.0)            # N·m, eq. (4) scale
+    sigma_min: float = f(0.05, lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class EnacConfig:
+    mode: Literal["batched", "sequential"] = "batched"
+    batch_size: int = f(32, lo=1, hi=1 << 20)
+    gamma: float = f(1.0, lo=0.0, hi=1.0)
+    ridge: float = f(1e-6, lo=0.0)
+    forgetting: float = f(0.0, lo=0.0, hi=1.0)     # weight of the previous statistics
+    gate_eps: float = f(math.pi, lo=0.0, hi=math.pi)  # angle gate [rad]; π: always step
+    step: Literal["fixed", "schedule", "trust_region"] = "trust_region"
+    alpha: float = f(0.1, lo=0.0, lo_open=True)
+    eps_kl: float = f(0.05, lo=0.0, lo_open=True)
+    max_norm: float = f(0.0, lo=0.0)               # 0: no clipping
+    max_fall_fraction: float = f(0.5, lo=0.0, hi=1.0)  # more falls than this: skip the update
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    updates: int = f(60, lo=1)
+    seed: int = f(0, lo=0)
+    checkpoint_every: int = f(10, lo=1)
+    eval_episodes: int = f(4, lo=1)
+    learner: Literal["enac", "reinforce", "pi2", "cmaes"] = "enac"
+
+
+@dataclass(frozen=True)
+class Config:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    gait: GaitConfig = field(default_factory=GaitConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    model_error: ModelErrorConfig = field(default_factory=ModelErrorConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+    fall: FallConfig = field(default_factory=FallConfig)
+    actor: ActorConfig = field(default_factory=ActorConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    enac: EnacConfig = field(default_factory=EnacConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+# --------------------------------------------------------------------------- parsing
+def _check_range(key: str, value, meta) -> None:
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
+        op = ">" if meta.get("lo_open") else ">="
+        raise ConfigError(f"{key}: {value!r} is out of range (must be {op} {lo})")
+    if hi is not None and (value > hi or (meta.get("hi_open") and value == hi)):
+        op = "<" if meta.get("hi_open") else "<="
+        raise ConfigError(f"{key}: {value!r} is out of range (must be {op} {hi})")
+
+
+def _coerce(key: str, tp, value):
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        choices = typing.get_args(tp)
+        if value not in choices:
+            raise ConfigError(f"{key}: {value!r} is not one of {', '.join(map(str, choices))}")
+        return value
+    if origin is tuple:
+        (inner, _ellipsis) = typing.get_args(tp)
+        if isinstance(value, str):
+            value = [v.strip() for v in value.split(",") if v.strip()]
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key}: expected a list, got {type(value).__name__}")
+        return tuple(_coerce(f"{key}[{i}]", inner, v) for i, v in enumerate(value))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true/false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{key}: expected a finite number, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{key}: unsupported type {tp}")  # pragma: no cover
+
+
+def _build(cls, data: dict, prefix: str):
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix or 'config'}: expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {fl.name: fl for fl in fields(cls)}
+    for k in data:
+        if k not in names:
+            raise ConfigError(f"{prefix}{k}: unknown key")
+    kwargs = {}
+    for name, fl in names.items():
+        key = f"{prefix}{name}"
+        tp = hints[name]
+        if is_dataclass(tp):
+            kwargs[name] = _build(tp, data.get(name, {}) or {}, key + ".")
+        elif name in data:
+            v = _coerce(key, tp, data[name])
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                _check_range(key, v, fl.metadata)
+            kwargs[name] = v
+    return cls(**kwargs)
+
+
+def _parse_scalar(text: str):
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Apply ``key.sub=value`` strings to a nested dict (values parsed as YAML scalars)."""
+    data = _deepcopy(data)
+    for ov in overrides or []:
+        if "=" not in ov:
+            raise ConfigError(f"--set {ov}: expected key=value")
+        key, text = ov.split("=", 1)
+        key = key.strip()
+        parts = key.split(".")
+        node = data
+        for p in parts[:-1]:
+            nxt = node.get(p)
+            if nxt is None:
+                nxt = node[p] = {}
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"{key}: {p} is not a section")
+            node = nxt
+        node[parts[-1]] = _parse_scalar(text)
+    return data
+
+
+def _deepcopy(d):
+    if isinstance(d, dict):
+        return {k: _deepcopy(v) for k, v in d.items()}
+    if isinstance(d, list):
+        return [_deepcopy(v) for v in d]
+    return d
+
+
+def from_dict(data: dict, overrides: list[str] | None = None) -> Config:
+    cfg = _build(Config, apply_overrides(data or {}, overrides or []), "")
+    _cross_checks(cfg)
+    return cfg
+
+
+def _cross_checks(cfg: Config) -> None:
+    r = cfg.reward
+    if not (r.x_small <= r.x_medium <= r.x_huge):
+        raise ConfigError("reward.x_small: breakpoints must satisfy x_small <= x_medium <= x_huge")
+    if not (r.y_small <= r.y_medium <= r.y_huge):
+        raise ConfigError("reward.y_small: breakpoints must satisfy y_small <= y_medium <= y_huge")
+    if len(cfg.model.compensation_joints) != 6:
+        raise ConfigError("model.compensation_joints: expected exactly 6 joint names")
+    if len(set(cfg.model.compensation_joints)) != 6:
+        raise ConfigError("model.compensation_joints: names must be distinct")
+    if cfg.gait.window_step >= cfg.gait.n_steps - 1:
+        raise ConfigError("gait.window_step: must be < gait.n_steps - 1")
+    ctrl = cfg.sim.timestep * cfg.sim.substeps
+    if abs(cfg.gait.control_dt - ctrl) > 1e-9:
+        raise ConfigError(
+            f"gait.control_dt: {cfg.gait.control_dt} must equal sim.timestep * sim.substeps = {ctrl:g}")
+
+
+def load(path: str | Path, overrides: list[str] | None = None) -> Config:
+    """Load a YAML config file, apply dotted overrides, validate."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read config file ({e.strerror})") from None
+    try:
+        data = yaml.safe_load(text) or {}
+    except yaml.YAMLError as e:
+        line = getattr(getattr(e, "problem_mark", None), "line", None)
+        where = f" line {line + 1}" if line is not None else ""
+        raise ConfigError(f"{path}:{where} is not valid YAML") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping")
+    return from_dict(data, overrides)
+
+
+def to_dict(cfg) -> dict:
+    """Plain nested dict (tuples as lists), for saving beside a run."""
+    def conv(v):
+        if is_dataclass(v):
+            return {fl.name: conv(getattr(v, fl.name)) for fl in fields(v)}
+        if isinstance(v, tuple):
+            return [conv(x) for x in v]
+        return v
+    return conv(cfg)
+
+
+def diff(a: Config, b: Config) -> list[str]:
+    """Dotted keys whose values differ between two configs."""
+    out = []
+
+    def walk(x, y, prefix):
+        for fl in fields(x):
+            vx, vy = getattr(x, fl.name), getattr(y, fl.name)
+            if is_dataclass(vx):
+                walk(vx, vy, prefix + fl.name + ".")
+            elif vx != vy:
+                out.append(prefix + fl.name)
+    walk(a, b, "")
+    return out
+
+
+def dump(cfg: Config, path: str | Path) -> None:
+    Path(path).write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+
+
+PACKAGE_ROOT = Path(__file__).resolve().parent.parent
+
+
+def resolve_path(p: str) -> Path:
+    """Resolve a model path: absolute, relative to cwd, or relative to the package root."""
+    q = Path(p)
+    if q.is_absolute() or q.exists():
+        return q
+    return PACKAGE_ROOT / q
+
+
+replace = dataclasses.replace
