@@ -1,0 +1,189 @@
+"""Checks of the MEXONE MJCF model (models/mexone/scene.xml). Fast, CPU only."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+import mujoco
+
+SCENE = Path(__file__).resolve().parents[1] / "models" / "mexone" / "scene.xml"
+
+SIDES = ("left", "right")
+JOINTS = (
+    ["waist_roll", "waist_pitch", "neck_yaw", "neck_pitch", "eye_left_yaw", "eye_right_yaw"]
+    + [f"{s}_{j}" for s in SIDES for j in (
+        "shoulder_pitch", "shoulder_roll", "shoulder_yaw", "elbow", "wrist_yaw",
+        "thumb", "index", "middle", "ring")]
+    + [f"{s}_{j}" for s in SIDES for j in (
+        "hip_yaw", "hip_roll", "hip_pitch", "knee", "ankle_pitch", "ankle_roll")]
+)
+L1, L2, L3 = 0.06, 0.05, 0.06
+SPHERE_R = 0.005
+# eq. (2) layout, x forward, y left: F1 front-right, F2 front-left, F3 rear-right, F4 rear-left
+SOLE_LAYOUT = {"F1": (L1, -L3 / 2), "F2": (L1, L3 / 2), "F3": (-L2, -L3 / 2), "F4": (-L2, L3 / 2)}
+SOLE_GEOMS = [f"{s}_{n}" for s in SIDES for n in SOLE_LAYOUT]
+
+
+@pytest.fixture(scope="module")
+def model():
+    return mujoco.MjModel.from_xml_path(str(SCENE))
+
+
+def stand_data(m):
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("stand").id)
+    mujoco.mj_forward(m, d)
+    return d
+
+
+def geom_top_z(m, d, g):
+    """Highest world z of geom g (sphere, capsule, box, cylinder, ellipsoid)."""
+    R = d.geom_xmat[g].reshape(3, 3)
+    s = m.geom_size[g]
+    t = m.geom_type[g]
+    G = mujoco.mjtGeom
+    if t == G.mjGEOM_SPHERE:
+        ext = s[0]
+    elif t == G.mjGEOM_CAPSULE:
+        ext = abs(R[2, 2]) * s[1] + s[0]
+    elif t == G.mjGEOM_CYLINDER:
+        ext = abs(R[2, 2]) * s[1] + s[0] * np.sqrt(max(0.0, 1 - R[2, 2] ** 2))
+    elif t == G.mjGEOM_BOX:
+        ext = np.sum(np.abs(R[2, :]) * s)
+    elif t == G.mjGEOM_ELLIPSOID:
+        ext = np.sqrt(np.sum((R[2, :] * s) ** 2))
+    else:
+        raise AssertionError(f"unexpected geom type {t}")
+    return d.geom_xpos[g][2] + ext
+
+
+def test_joints_and_actuators(model):
+    m = model
+    types = list(m.jnt_type)
+    assert types.count(mujoco.mjtJoint.mjJNT_FREE) == 1
+    assert m.jnt_type[m.joint("root").id] == mujoco.mjtJoint.mjJNT_FREE
+    assert m.body(int(m.jnt_bodyid[m.joint("root").id])).name == "pelvis"
+    hinges = [m.joint(i).name for i in range(m.njnt) if m.jnt_type[i] == mujoco.mjtJoint.mjJNT_HINGE]
+    assert len(hinges) == 36 == m.njnt - 1
+    assert sorted(hinges) == sorted(JOINTS)
+    assert m.nq == 43 and m.nv == 42 and m.nu == 36
+    for i in range(m.nu):
+        assert m.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_JOINT
+        jname = m.joint(m.actuator_trnid[i, 0]).name
+        assert m.actuator(i).name == jname
+        assert m.actuator_gear[i, 0] == 1.0
+        assert m.actuator_ctrllimited[i]
+        lo, hi = m.actuator_ctrlrange[i]
+        assert lo < 0 < hi and lo == -hi
+    assert len({m.actuator_trnid[i, 0] for i in range(m.nu)}) == 36
+    for j in JOINTS:
+        jid = m.joint(j).id
+        assert m.jnt_limited[jid]
+        lo, hi = m.jnt_range[jid]
+        assert lo <= 0.0 <= hi and lo < hi
+        assert m.dof_armature[m.jnt_dofadr[jid]] > 0
+    # actuator order follows dof order (ctrl[i] drives qvel[6 + i])
+    assert [m.jnt_dofadr[m.actuator_trnid[i, 0]] for i in range(m.nu)] == list(range(6, 42))
+    assert m.body("left_foot").id == m.jnt_bodyid[m.joint("left_ankle_roll").id]
+    assert m.body("right_foot").id == m.jnt_bodyid[m.joint("right_ankle_roll").id]
+
+
+def test_mass_and_inertia(model):
+    m = model
+    assert abs(m.body_subtreemass[0] - 8.36) < 0.05
+    assert abs(np.sum(m.body_mass) - 8.36) < 0.05
+    for b in range(1, m.nbody):
+        assert m.body_mass[b] >= 0.002 - 1e-9, m.body(b).name
+        assert np.min(m.body_inertia[b]) >= 1e-7 * 0.999, m.body(b).name
+
+
+def test_options(model):
+    m = model
+    assert m.opt.timestep == pytest.approx(0.002)
+    assert m.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
+    assert m.opt.iterations == 2 and m.opt.ls_iterations == 4
+    assert m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    assert m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP
+
+
+def test_standing_height_and_contact_geoms(model):
+    m = model
+    d = stand_data(m)
+    floor = m.geom("floor").id
+    tops = [geom_top_z(m, d, g) for g in range(m.ngeom) if g != floor]
+    assert abs(max(tops) - 1.026) < 0.01 * 1.026
+    for g in range(m.ngeom):
+        name = m.geom(g).name
+        if g == floor:
+            assert (m.geom_contype[g], m.geom_conaffinity[g]) == (0, 1)
+        elif name in SOLE_GEOMS:
+            assert (m.geom_contype[g], m.geom_conaffinity[g]) == (1, 0)
+            assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE
+            assert m.geom_size[g][0] == pytest.approx(SPHERE_R)
+            assert m.geom_condim[g] == 3 and m.geom_friction[g][0] == pytest.approx(1.0)
+            bottom = d.geom_xpos[g][2] - m.geom_size[g][0]
+            assert -1e-3 <= bottom <= 1e-3, (name, bottom)
+        else:
+            assert (m.geom_contype[g], m.geom_conaffinity[g]) == (0, 0), name
+
+
+def test_sole_layout(model):
+    m = model
+    d = stand_data(m)
+    for s in SIDES:
+        site = m.site(f"{s}_sole").id
+        assert m.site_bodyid[site] == m.body(f"{s}_foot").id
+        R = d.site_xmat[site].reshape(3, 3)
+        for n, (x, y) in SOLE_LAYOUT.items():
+            g = m.geom(f"{s}_{n}").id
+            assert m.geom_bodyid[g] == m.body(f"{s}_foot").id
+            rel = R.T @ (d.geom_xpos[g] - d.site_xpos[site])
+            np.testing.assert_allclose(rel, [x, y, SPHERE_R], atol=1e-9)
+        # sole site directly below ankle centre, on the sole plane
+        ankle = d.xanchor[m.joint(f"{s}_ankle_roll").id]
+        np.testing.assert_allclose(ankle[:2], d.site_xpos[site][:2], atol=1e-9)
+        np.testing.assert_allclose(d.xanchor[m.joint(f"{s}_ankle_pitch").id], ankle, atol=1e-9)
+        hip = [d.xanchor[m.joint(f"{s}_hip_{a}").id] for a in ("yaw", "roll", "pitch")]
+        np.testing.assert_allclose(hip[0], hip[1], atol=1e-9)
+        np.testing.assert_allclose(hip[0], hip[2], atol=1e-9)
+        assert abs(abs(hip[0][1]) - 0.05) < 1e-9
+
+
+def test_pd_stand_contacts(model):
+    m = model
+    d = stand_data(m)
+    lim = m.actuator_ctrlrange[:, 1]
+    kp = 2.5 * lim          # 50 on the 20 N·m leg joints
+    kd = 0.05 * kp
+    qadr = m.jnt_qposadr[m.actuator_trnid[:, 0]]
+    dadr = m.jnt_dofadr[m.actuator_trnid[:, 0]]
+    sole_ids = {m.geom(n).id for n in SOLE_GEOMS}
+    floor = m.geom("floor").id
+    for _ in range(500):
+        d.ctrl[:] = -kp * d.qpos[qadr] - kd * d.qvel[dadr]
+        mujoco.mj_step(m, d)
+        for c in d.contact[: d.ncon]:
+            assert {c.geom1, c.geom2} - {floor} <= sole_ids
+    assert np.all(np.isfinite(d.qpos))
+    touching = {int(c.geom1) for c in d.contact[: d.ncon]} | {int(c.geom2) for c in d.contact[: d.ncon]}
+    assert sole_ids <= touching
+    fz = 0.0
+    f = np.zeros(6)
+    for i in range(d.ncon):
+        mujoco.mj_contactForce(m, d, i, f)
+        fz += f[0] * abs(d.contact[i].frame[2])
+    mg = m.body_subtreemass[0] * -m.opt.gravity[2]
+    assert abs(fz - mg) < 0.05 * mg, (fz, mg)
+    assert abs(d.qpos[2] - m.key("stand").qpos[2]) < 0.01   # still standing
+
+
+def test_mjx_step(model):
+    jax = pytest.importorskip("jax")
+    from mujoco import mjx
+
+    mx = mjx.put_model(model)
+    dx = mjx.make_data(mx)
+    dx = dx.replace(qpos=jax.numpy.asarray(model.key("stand").qpos))
+    dx = jax.jit(mjx.step)(mx, dx)
+    assert np.all(np.isfinite(np.asarray(dx.qpos)))
+    assert np.all(np.isfinite(np.asarray(dx.qvel)))
