@@ -153,10 +153,17 @@ def test_pd_stand_contacts(model):
     m = model
     d = stand_data(m)
     lim = m.actuator_ctrlrange[:, 1]
-    kp = 2.5 * lim          # 50 on the 20 N·m leg joints
-    kd = 0.05 * kp
     qadr = m.jnt_qposadr[m.actuator_trnid[:, 0]]
     dadr = m.jnt_dofadr[m.actuator_trnid[:, 0]]
+    kp = 2.5 * lim          # 50 N·m/rad on the 20 N·m leg joints
+    # damping ratio 0.7 on the joint-space inertia diagonal; explicit Euler needs kd*dt/M < 2
+    # (the eyes and fingers have M ~ 1e-4 kg·m², mostly armature)
+    M = np.zeros((m.nv, m.nv))
+    try:
+        mujoco.mj_fullM(m, d, M)          # mujoco >= 4
+    except TypeError:
+        mujoco.mj_fullM(m, M, d.qM)       # mujoco 3.x
+    kd = 1.4 * np.sqrt(kp * np.diag(M)[dadr])
     sole_ids = {m.geom(n).id for n in SOLE_GEOMS}
     floor = m.geom("floor").id
     for _ in range(500):
@@ -184,6 +191,13 @@ def test_mjx_step(model):
     mx = mjx.put_model(model)
     dx = mjx.make_data(mx)
     dx = dx.replace(qpos=jax.numpy.asarray(model.key("stand").qpos))
-    dx = jax.jit(mjx.step)(mx, dx)
+    # backend optimisation off: the XLA CPU compile of mjx.step dominates this test's time
+    step = jax.jit(mjx.step).lower(mx, dx)
+    try:
+        step = step.compile(compiler_options={"xla_backend_optimization_level": 0,
+                                              "xla_llvm_disable_expensive_passes": True})
+    except Exception:  # older/newer jaxlib without these options
+        step = step.compile()
+    dx = step(mx, dx)
     assert np.all(np.isfinite(np.asarray(dx.qpos)))
     assert np.all(np.isfinite(np.asarray(dx.qvel)))

@@ -14,6 +14,7 @@
       <default class="waist"><joint armature="0.005" damping="0.05"/><motor ctrlrange="-10 10"/></default>
       <default class="arm"><joint armature="0.002" damping="0.02"/><motor ctrlrange="-5 5"/></default>
       <default class="head"><joint armature="0.0001" damping="0.002"/><motor ctrlrange="-1 1"/></default>
+      <default class="eye"><joint armature="0.0001" damping="0.002"/><motor ctrlrange="-0.2 0.2"/></default>
       <default class="hand"><joint armature="0.0001" damping="0.001"/><motor ctrlrange="-0.5 0.5"/></default>
       <default class="sole"><geom type="sphere" size="0.005" contype="1" conaffinity="0" condim="3" friction="1 0.005 0.0001" group="2" rgba="0.9 0.2 0.2 1"/></default>
     </default>
@@ -36,13 +37,13 @@
           <geom name="neck_geom" type="capsule" size="0.018" fromto="0 0 0 0 0 0.0271"/>
           <geom name="head_geom" type="sphere" size="0.058" pos="0 0 0.0851"/>
           <body name="eye_left" pos="0.048 0.03 0.0851">
-            <joint name="eye_left_yaw" class="head" axis="0 0 1" range="-0.6 0.6"/>
+            <joint name="eye_left_yaw" class="eye" axis="0 0 1" range="-0.6 0.6"/>
             <inertial pos="0 0 0" mass="0.005000" diaginertia="2.88e-07 2.88e-07 2.88e-07"/>
             <geom name="eye_left_geom" type="sphere" size="0.012" rgba="0.1 0.1 0.1 1"/>
             <site name="eye_left_cam" pos="0.012 0 0"/>
           </body>
           <body name="eye_right" pos="0.048 -0.03 0.0851">
-            <joint name="eye_right_yaw" class="head" axis="0 0 1" range="-0.6 0.6"/>
+            <joint name="eye_right_yaw" class="eye" axis="0 0 1" range="-0.6 0.6"/>
             <inertial pos="0 0 0" mass="0.005000" diaginertia="2.88e-07 2.88e-07 2.88e-07"/>
             <geom name="eye_right_geom" type="sphere" size="0.012" rgba="0.1 0.1 0.1 1"/>
             <site name="eye_right_cam" pos="0.012 0 0"/>
@@ -186,8 +187,8 @@
     <motor name="waist_pitch" joint="waist_pitch" class="waist"/>
     <motor name="neck_yaw" joint="neck_yaw" class="head"/>
     <motor name="neck_pitch" joint="neck_pitch" class="head"/>
-    <motor name="eye_left_yaw" joint="eye_left_yaw" class="head"/>
-    <motor name="eye_right_yaw" joint="eye_right_yaw" class="head"/>
+    <motor name="eye_left_yaw" joint="eye_left_yaw" class="eye"/>
+    <motor name="eye_right_yaw" joint="eye_right_yaw" class="eye"/>
     <motor name="left_shoulder_pitch" joint="left_shoulder_pitch" class="arm"/>
     <motor name="left_shoulder_roll" joint="left_shoulder_roll" class="arm"/>
     <motor name="left_shoulder_yaw" joint="left_shoulder_yaw" class="arm"/>
