@@ -212,18 +212,21 @@ DEFAULT_SYNERGY = (
 )
 """Default 6 × 2 synergy matrix of the ``"paper"`` layout (rows: compensation joints).
 
-Row order: leg A (ankle, knee, hip pitch), then leg B (ankle, knee, hip pitch) -- the order of the
-six compensation joints of §3.2 as the robot spec lists them (leg A = the stance leg of the
-episode's step when the environment orders them stance-first; otherwise left/right).
+Row order: rows 0-2 the three compensation joints (hip pitch, knee, ankle pitch of §3.2) of one
+leg, rows 3-5 those of the other leg, as the robot spec lists them (``robot.py`` default: right
+hip/knee/ankle, then left).  The order *within* a leg is irrelevant because the weights within a
+leg are equal.
 
 * column 1 -- sagittal "rigid-leg" synergy of both legs: equal torques τ at ankle, knee and hip
   about parallel pitch axes leave shank and thigh without net joint moment (τ − τ = 0) and act as
   one moment τ between the ground and the trunk, i.e. an ankle torque that shifts the sagittal
   ZMP by ≈ τ / F_z without fighting the CTC tracking of the intermediate links;
-* column 2 -- stance-vs-swing (leg A vs leg B) differential of the same profile.
+* column 2 -- stance-vs-swing differential of the same profile (+ first leg, − second leg;
+  within one episode -- one step -- the stance leg is fixed, so this is stance-vs-swing up to a
+  sign).
 
 The two columns are orthonormal and span "independent amplitude per leg".  The signs of the
-learned consequents are free, so the sign of column 2 (which leg is A) does not matter; the
+learned consequents are free, so the sign of column 2 (which leg is first) does not matter; the
 equal-sign profile within a leg assumes the ankle/knee/hip pitch axes of the model point the
 same way -- flip the knee entries if the model's knee axis is reversed.
 """

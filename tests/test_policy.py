@@ -1,0 +1,137 @@
+"""Tests of enac_jax.policy (SAM, eq. (4); score of eq. (6)-(7)) against float64 numpy references."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from enac_jax import fuzzy, policy
+
+
+def gauss_logpdf_ref(u, mean, sigma):
+    u, mean, sigma = np.broadcast_arrays(
+        np.asarray(u, np.float64), np.asarray(mean, np.float64), np.asarray(sigma, np.float64)
+    )
+    return np.sum(
+        -((u - mean) ** 2) / (2.0 * sigma**2) - np.log(sigma * np.sqrt(2.0 * np.pi)), axis=-1
+    )
+
+
+def test_sam_sigma_formula_and_floor():
+    r = np.linspace(-3.0, 3.0, 121)
+    with jax.enable_x64(True):
+        for scale, smin in [(1.0, 1e-3), (0.5, 0.05), (2.0, 0.3)]:
+            got = np.asarray(policy.sam_sigma(r, scale, smin))
+            raw = scale * (1.0 - np.exp(-np.abs(r)))  # eq. (4)
+            np.testing.assert_allclose(got, np.maximum(raw, smin), rtol=1e-13, atol=0)
+            above = raw > smin
+            np.testing.assert_allclose(got[above], raw[above], rtol=1e-13)
+            assert np.all(got[~above] == smin)
+    assert float(policy.sam_sigma(0.0, 1.0, 0.02)) == pytest.approx(0.02, rel=1e-7)
+    # the paper's eq. (4) with default scale for the fuzzy reward range [-1, 0]
+    assert float(policy.sam_sigma(-1.0)) == pytest.approx(1 - np.exp(-1), rel=1e-6)
+
+
+def test_log_prob_matches_numpy():
+    rng = np.random.default_rng(0)
+    with jax.enable_x64(True):
+        u = rng.normal(size=(50, 6))
+        m = rng.normal(size=(50, 6))
+        for sig in [0.3, rng.uniform(0.1, 2.0, size=(50, 1)), rng.uniform(0.1, 2.0, size=(50, 6))]:
+            got = np.asarray(policy.log_prob(u, m, sig))
+            assert got.shape == (50,)
+            np.testing.assert_allclose(got, gauss_logpdf_ref(u, m, sig), rtol=1e-13, atol=1e-12)
+        single = policy.log_prob(u[0], m[0], 0.7)
+        assert np.shape(single) == ()
+        np.testing.assert_allclose(float(single), gauss_logpdf_ref(u[0], m[0], 0.7), rtol=1e-13)
+
+
+def _actor(layout, dtype=jnp.float64):
+    module, params = fuzzy.actor_init(
+        jax.random.PRNGKey(3), layout, param_dtype=dtype, consequent_init_scale=0.7
+    )
+    theta, unravel = fuzzy.flatten_params(params)
+    rng = np.random.default_rng(7)
+    theta = np.asarray(theta) + 0.2 * rng.normal(size=theta.shape)
+    return fuzzy.make_apply_fn(module, unravel), theta
+
+
+@pytest.mark.parametrize("layout", ["full", "paper"])
+def test_grad_log_prob_matches_finite_difference(layout):
+    with jax.enable_x64(True):
+        apply_fn, theta = _actor(layout)
+        rng = np.random.default_rng(8)
+        x = np.array([0.007, -0.013])
+        sigma = 0.4
+        eps = rng.normal(size=6)
+        h = 1e-6
+
+        @jax.jit
+        def run(theta):
+            u = apply_fn(theta, x) + sigma * eps
+            g = policy.grad_log_prob(apply_fn, theta, x, u, sigma)
+
+            def lp(th):
+                return policy.log_prob(u, apply_fn(th, x), sigma)
+
+            eye = jnp.eye(theta.size, dtype=theta.dtype)
+            fd = jax.vmap(lambda e: (lp(theta + h * e) - lp(theta - h * e)) / (2 * h))(eye)
+            return g, fd, jax.grad(lp)(theta)
+
+        g, fd, ad = (np.asarray(v) for v in run(theta))
+        assert g.shape == theta.shape
+        np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-7)
+        # and equals autodiff of the full log-density (σ constant)
+        np.testing.assert_allclose(g, ad, rtol=1e-12, atol=1e-12)
+
+
+def test_grad_log_prob_episode_sum_and_episode_score():
+    with jax.enable_x64(True):
+        apply_fn, theta = _actor("full")
+        rng = np.random.default_rng(9)
+        T = 7
+        gamma = 0.9
+        xs = rng.uniform(-0.03, 0.03, size=(T, 2))
+        sig = rng.uniform(0.1, 0.5, size=(T, 1))
+        noise = rng.normal(size=(T, 6))
+        mask = np.ones(T, bool)
+        mask[4:] = False
+
+        @jax.jit
+        def run(theta):
+            us = apply_fn(theta, xs) + sig * noise
+            per_step = jax.vmap(lambda x, u, s: policy.grad_log_prob(apply_fn, theta, x, u, s))(
+                xs, us, sig
+            )
+            score = policy.episode_score(apply_fn, theta, xs, us, sig, gamma)
+            summed = policy.grad_log_prob(apply_fn, theta, xs, us, sig)
+            # masked steps holding NaN / inf contribute nothing
+            xs_bad = jnp.asarray(xs).at[5].set(jnp.nan)
+            us_bad = us.at[6].set(jnp.inf)
+            score_m = policy.episode_score(apply_fn, theta, xs_bad, us_bad, sig, gamma, mask)
+            return per_step, score, summed, score_m
+
+        per_step, got, summed, got_m = (np.asarray(v) for v in run(theta))
+        ref = np.sum((gamma ** np.arange(T))[:, None] * per_step, axis=0)
+        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+        # gamma = 1: the batch call of grad_log_prob sums the steps
+        np.testing.assert_allclose(summed, per_step.sum(0), rtol=1e-12, atol=1e-12)
+        ref_m = np.sum((gamma ** np.arange(4))[:, None] * per_step[:4], axis=0)
+        np.testing.assert_allclose(got_m, ref_m, rtol=1e-12, atol=1e-12)
+
+
+def test_sample_moments():
+    key = jax.random.PRNGKey(42)
+    mean = jnp.array([0.5, -1.0, 0.0, 2.0, 0.1, -0.3])
+    sigma = jnp.array([0.1, 0.5, 1.0, 2.0, 0.3, 0.05])
+    n = 20000
+    u = jax.jit(jax.vmap(lambda k: policy.sample(k, mean, sigma)))(jax.random.split(key, n))
+    assert u.shape == (n, 6)
+    emp_mean = np.asarray(u).mean(0)
+    emp_std = np.asarray(u).std(0)
+    # 5 standard errors for the mean, 3% for the std (se of std ≈ 0.5 %)
+    assert np.all(np.abs(emp_mean - np.asarray(mean)) < 5 * np.asarray(sigma) / np.sqrt(n))
+    np.testing.assert_allclose(emp_std, np.asarray(sigma), rtol=0.03)
+    # scalar sigma broadcast
+    us = policy.sample(key, mean, 0.2)
+    assert us.shape == (6,)
