@@ -54,6 +54,9 @@ class SimConfig:
     substeps: int = f(1, lo=1, hi=50)                   # physics steps per control step
     solver_iterations: int = f(2, lo=1, hi=100)
     ls_iterations: int = f(4, lo=1, hi=100)
+    # Joint-range constraints cost 36 extra solver rows; the reference stays inside the ranges,
+    # so by default only the 32 sole-contact rows go to the solver (MJX speed).
+    joint_limits: bool = False
 
 
 @dataclass(frozen=True)
@@ -62,7 +65,8 @@ class GaitConfig:
     step_length: float = f(0.40, lo=0.02, hi=0.6)       # m, paper §4
     clearance: float = f(0.075, lo=0.0, hi=0.2)         # m, swing-foot height, paper §4
     dsp_fraction: float = f(0.2, lo=0.0, hi=0.8, lo_open=True)  # share of a step in double support
-    com_height: float = f(0.40, lo=0.1, hi=1.0)         # cart-table height [m] (bent-knee gait)
+    com_height: float = f(0.48, lo=0.1, hi=1.0)         # cart-table height [m] (bent-knee gait)
+    zmp_iterations: int = f(3, lo=0, hi=10)             # two-stage preview corrections (Kajita 2003)
     foot_spread: float = f(0.10, lo=0.0, hi=0.4)        # lateral distance of the two sole centres [m]
     preview_time: float = f(1.6, lo=0.1, hi=5.0)        # preview horizon [s] (Kajita 2003)
     control_dt: float = f(0.002, lo=1e-4, hi=0.05)      # reference table rate [s]
@@ -89,6 +93,9 @@ class ControllerConfig:
     form: Literal["projected", "paper"] = "projected"
     gains: GainsConfig = field(default_factory=GainsConfig)
     torque_limit_scale: float = f(1.0, lo=0.0, lo_open=True)
+    # which soles the projected form treats as rigid contacts: the gait plan's schedule, or the
+    # measured sole forces (> 2 % of the weight)
+    contacts: Literal["reference", "measured"] = "reference"
 
 
 @dataclass(frozen=True)
@@ -108,6 +115,7 @@ class InitConfig:
     vel_dev: float = f(0.10, lo=0.0, hi=5.0)       # rad/s
     mode: Literal["fixed", "random"] = "fixed"     # fixed: one draw for all episodes (paper)
     seed: int = f(1, lo=0)
+    sole_penetration: float = f(0.0006, lo=0.0, hi=0.01)  # m, static sink of the soft contact
 
 
 @dataclass(frozen=True)

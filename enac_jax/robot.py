@@ -47,23 +47,21 @@ class RobotSpec:
     contact_efc: tuple[tuple[int, int], ...] = ()   # filled by with_contacts(mjx model)
 
     def with_contacts(self, mx, mj_model) -> "RobotSpec":
-        """Map the static MJX contact rows onto the sole points (needed by zmp.sole_forces)."""
+        """Record the static MJX contact rows (efc address, normal-carrying rows) for zmp.sole_forces.
+
+        Only the eight sole spheres may collide, so MJX must allocate exactly eight contacts.
+        """
         from mujoco import mjx
-        d = mjx.make_data(mx)
-        c = d._impl.contact
-        geoms = np.asarray(c.geom)
+        c = mjx.make_data(mx)._impl.contact
         efc = np.asarray(c.efc_address)
         dims = np.asarray(c.dim)
+        if len(efc) != 8:
+            raise RobotError(f"model: expected 8 sole-floor contacts (only F1..F4 of each foot may "
+                             f"collide), MJX allocates {len(efc)}")
         pyramidal = mj_model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
-        rows = []
-        for g in self.sole_geoms.reshape(-1):
-            hits = [k for k in range(len(geoms)) if g in geoms[k]]
-            if len(hits) != 1:
-                raise RobotError(f"sole geom {mj_model.geom(int(g)).name}: expected one floor contact, found {len(hits)}")
-            k = hits[0]
-            n = 2 * (int(dims[k]) - 1) if (pyramidal and dims[k] > 1) else 1
-            rows.append((int(efc[k]), n))
-        return dataclasses.replace(self, contact_efc=tuple(rows))
+        rows = tuple((int(a), 2 * (int(n) - 1) if (pyramidal and n > 1) else 1)
+                     for a, n in zip(efc, dims))
+        return dataclasses.replace(self, contact_efc=rows)
 
 
 def _group(name: str) -> str:

@@ -120,17 +120,17 @@ def sole_forces(spec, mx, d):
     """Normal contact force at each of the eight sole points from an MJX ``Data``: (2, 4).
 
     Feet ordered as ``spec.feet`` (right, left), points F1..F4. Works under vmap over ``d``.
-    The contact rows are static in MJX, so the mapping contact → sole point is precomputed in
-    ``spec.contact_efc`` (efc address and number of normal-carrying rows of each sole contact).
+    MJX's contact rows are static (one per sole sphere–floor pair): the normal force of contact c
+    is the sum of its ``spec.contact_efc[c]`` pyramid-edge rows (pyramidal cone) or its first row
+    (elliptic); contacts are matched to sole points by their geom ids.
     """
     efc_force = d._impl.efc_force
-    out = []
-    for adr, nrows in spec.contact_efc:
-        # pyramidal cone: the normal force is the sum of the 2(dim−1) edge forces (nrows of them);
-        # elliptic cone or frictionless: the first row is the normal force (nrows = 1)
-        out.append(jnp.sum(efc_force[adr: adr + nrows]))
-    f = jnp.stack(out).reshape(2, 4)
-    return jnp.maximum(f, 0.0)
+    normal = jnp.stack([jnp.sum(efc_force[adr: adr + n]) for adr, n in spec.contact_efc])
+    geom = d._impl.contact.geom                                     # (ncon, 2)
+    pts = jnp.asarray(spec.sole_geoms.reshape(-1))                  # (8,)
+    hit = jnp.any(geom[:, :, None] == pts[None, None, :], axis=1)   # (ncon, 8)
+    f = normal @ hit.astype(normal.dtype)
+    return jnp.maximum(f, 0.0).reshape(2, 4)
 
 
 def sole_points_world(spec, d):

@@ -139,7 +139,7 @@
           <site name="left_knee_site" pos="0 0 0"/>
           <geom name="left_shank_geom" type="capsule" size="0.025" fromto="0 0 -0.015 0 0 -0.2358"/>
           <body name="left_foot" pos="0 0 -0.2558">
-            <joint name="left_ankle_pitch" class="leg" axis="0 1 0" range="-1 1"/>
+            <joint name="left_ankle_pitch" class="leg" axis="0 1 0" range="-1.4 1.0"/>
             <joint name="left_ankle_roll" class="leg" axis="1 0 0" range="-0.5 0.5"/>
             <inertial pos="-0.00784785 0 -0.02" mass="0.114532" diaginertia="4.07407e-05 0.000159044 0.000175005"/>
             <site name="left_ankle" pos="0 0 0"/>
@@ -166,7 +166,7 @@
           <site name="right_knee_site" pos="0 0 0"/>
           <geom name="right_shank_geom" type="capsule" size="0.025" fromto="0 0 -0.015 0 0 -0.2358"/>
           <body name="right_foot" pos="0 0 -0.2558">
-            <joint name="right_ankle_pitch" class="leg" axis="0 1 0" range="-1 1"/>
+            <joint name="right_ankle_pitch" class="leg" axis="0 1 0" range="-1.4 1.0"/>
             <joint name="right_ankle_roll" class="leg" axis="1 0 0" range="-0.5 0.5"/>
             <inertial pos="-0.00784785 0 -0.02" mass="0.114532" diaginertia="4.07407e-05 0.000159044 0.000175005"/>
             <site name="right_ankle" pos="0 0 0"/>

@@ -1,0 +1,157 @@
+"""Computed-torque controller P1 of eq. (3) on the *estimated* model.
+
+    P1 = Ĥ(q) a* + ĥ(q, q̇) − Ĵᵀ(q) F,   a* = q̈0 + Kv (q̇0 − q̇) + Kp (q0 ⊖ q)
+
+(the paper prints Kv(q̇ − q̇0) + Kp(q − q0), which destabilises with positive gains; we use the
+stabilising sign). q0 ⊖ q is the joint difference, and for the floating base the position
+difference and the rotation vector of q⁻¹ ⊗ q0 in the body frame (MuJoCo's free-joint convention).
+
+Two forms, ``controller.form``:
+
+* ``paper``: eq. (3) literally on the actuated rows S: τ = S(Ĥa* + ĥ − ĴᵀF), with F the measured
+  contact forces of the previous physics step (ĴᵀF = MJX's qfrc_constraint: the estimated model
+  differs only in inertial parameters, so Ĵ = J).
+* ``projected`` (default): the constraint-consistent floating-base inverse dynamics (Aghili 2005;
+  Mistry & Righetti 2011): with Jc the 6-row Jacobians of the soles in contact and
+  P = I − Jc⁺Jc, τ = argmin ‖P(Sᵀτ − Ĥa* − ĥ)‖² + ε‖τ‖², i.e. (S P Sᵀ + εI) τ = S P (Ĥa* + ĥ).
+  The unactuated base rows are not dropped but satisfied through the contact forces.
+
+Hot loop: Ĥa* + ĥ is one recursive Newton-Euler pass of the estimated model with acceleration a*
+(``mjx.rne(flg_acc=True)``); no mass matrix is formed. It reuses the kinematics MJX has already
+computed for the true model (body poses are the same; only xipos moves with the estimated CoM),
+then recomputes the CoM-frame inertias and velocities for the estimated masses.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+from mujoco.mjx._src import math as mjx_math
+from mujoco.mjx._src import smooth
+from mujoco.mjx._src import support
+
+from .robot import RobotSpec
+
+
+# --------------------------------------------------------------------------- estimated model
+def estimated_model(m: mujoco.MjModel, mass_rel=0.0, com_rel=0.0, inertia_rel=0.0,
+                    seed: int | None = None) -> mujoco.MjModel:
+    """A copy of ``m`` with link masses, CoM offsets and inertias off by relative errors.
+
+    seed None: every link gets +mass_rel, +com_rel, +inertia_rel (fixed errors);
+    seed int: each link's error is drawn uniformly in [−rel, +rel] (numpy default_rng(seed)).
+    The world body is untouched. This is the paper's "estimated values" Ĥ, ĥ (§3.1).
+    """
+    mh = copy.deepcopy(m)
+    nb = m.nbody
+    if seed is None:
+        dm = np.full(nb, mass_rel)
+        dc = np.full(nb, com_rel)
+        di = np.full(nb, inertia_rel)
+    else:
+        rng = np.random.default_rng(seed)
+        dm = rng.uniform(-mass_rel, mass_rel, nb)
+        dc = rng.uniform(-com_rel, com_rel, nb)
+        di = rng.uniform(-inertia_rel, inertia_rel, nb)
+    dm[0] = dc[0] = di[0] = 0.0
+    mh.body_mass[:] = m.body_mass * (1 + dm)
+    mh.body_ipos[:] = m.body_ipos * (1 + dc)[:, None]
+    mh.body_inertia[:] = m.body_inertia * (1 + di)[:, None]
+    return mh
+
+
+# --------------------------------------------------------------------------- gains
+@dataclass(frozen=True)
+class Gains:
+    kp: np.ndarray   # (nv,)
+    kv: np.ndarray   # (nv,)
+
+
+def make_gains(spec: RobotSpec, gcfg) -> Gains:
+    """Diagonal Kp, Kv (acceleration units) per joint group: Kp = wn², Kv = 2ζ wn."""
+    wn = np.full(spec.nv, gcfg.base_wn)
+    for i, grp in enumerate(spec.groups):
+        wn[spec.joint_dof[i]] = getattr(gcfg, f"{grp}_wn")
+    return Gains(kp=wn ** 2, kv=2 * gcfg.zeta * wn)
+
+
+def _quat_err_body(q, q0):
+    """Rotation vector r (body frame of q) with q ⊗ exp(r) = q0."""
+    dq = mjx_math.quat_mul(mjx_math.quat_inv(q), q0)
+    dq = jnp.where(dq[0] < 0, -dq, dq)
+    v = dq[1:]
+    s = jnp.linalg.norm(v)
+    ang = 2 * jnp.arctan2(s, dq[0])
+    return jnp.where(s > 1e-12, v * (ang / jnp.maximum(s, 1e-12)), 2 * v)
+
+
+def position_error(spec: RobotSpec, qpos, q0):
+    """q0 ⊖ q in velocity coordinates (nv,): base position, base rotation vector, joints."""
+    base = jnp.concatenate([q0[0:3] - qpos[0:3], _quat_err_body(qpos[3:7], q0[3:7])])
+    joints = q0[7:] - qpos[7:]
+    return jnp.concatenate([base, joints])
+
+
+def desired_acceleration(spec, gains, qpos, qvel, q0, dq0, ddq0):
+    """a* = q̈0 + Kv(q̇0 − q̇) + Kp(q0 ⊖ q) (stabilising sign)."""
+    return ddq0 + gains.kv * (dq0 - qvel) + gains.kp * position_error(spec, qpos, q0)
+
+
+# --------------------------------------------------------------------------- the hot path
+def estimated_rne(mx_hat, d, qacc):
+    """Ĥ qacc + ĥ of the estimated model reusing d's kinematics (xpos, xmat, xquat, cdof axes).
+
+    d must hold fresh kinematics of the current state (after ``mjx.fwd_position``).
+    """
+    xipos = d.xpos + jnp.einsum("bij,bj->bi", d.xmat, mx_hat.body_ipos)
+    dh = d.replace(xipos=xipos)
+    dh = smooth.com_pos(mx_hat, dh)
+    dh = smooth.com_vel(mx_hat, dh)
+    dh = smooth.rne(mx_hat, dh.replace(qacc=qacc), flg_acc=True)
+    return dh.qfrc_bias + mx_hat.dof_armature * qacc, dh
+
+
+def contact_jacobian(spec: RobotSpec, mx, d, in_contact):
+    """(12, nv) Jacobian of both soles (translation + rotation), rows of feet not in contact zeroed."""
+    rows = []
+    for k in range(2):
+        body = int(spec.foot_bodies[k])
+        jp_, jr = support.jac(mx, d, d.site_xpos[int(spec.sole_sites[k])], body)
+        J = jnp.concatenate([jp_.T, jr.T], axis=0) * in_contact[k]
+        rows.append(J)
+    return jnp.concatenate(rows, axis=0)
+
+
+def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0, in_contact,
+                    form: str = "projected", ridge: float = 1e-6):
+    """P1 (nu,) in actuator order, before the torque limits. ``d``: fresh kinematics."""
+    a = desired_acceleration(spec, gains, d.qpos, d.qvel, q0, dq0, ddq0)
+    b, _ = estimated_rne(mx_hat, d, a)
+    dof = jnp.asarray(spec.joint_dof)
+    if form == "paper":
+        return (b - d.qfrc_constraint)[dof]
+    if form != "projected":
+        raise ValueError(f"controller.form: {form!r} is not one of projected, paper")
+    Jc = contact_jacobian(spec, mx, d, in_contact)
+    nv = b.shape[0]
+    JJt = Jc @ Jc.T + 1e-9 * jnp.eye(Jc.shape[0], dtype=b.dtype) + jnp.diag(
+        1.0 - jnp.repeat(in_contact, 6).astype(b.dtype))
+    P = jnp.eye(nv, dtype=b.dtype) - Jc.T @ jnp.linalg.solve(JJt, Jc)
+    PS = P[:, dof]                                   # P Sᵀ  (nv, nu)
+    A = PS.T @ PS                                    # S P Sᵀ  (P symmetric idempotent)
+    A = A + ridge * (jnp.trace(A) / A.shape[0]) * jnp.eye(A.shape[0], dtype=b.dtype)
+    return jnp.linalg.solve(A, PS.T @ b)
+
+
+def apply_limits(spec: RobotSpec, tau, scale=1.0):
+    lim = jnp.asarray(np.where(np.isfinite(spec.torque_limit), spec.torque_limit, 1e9)) * scale
+    return jnp.clip(tau, -lim, lim)
+
+
+__all__ = ["estimated_model", "make_gains", "computed_torque", "estimated_rne", "position_error",
+           "desired_acceleration", "apply_limits", "contact_jacobian", "mjx"]

@@ -1,0 +1,287 @@
+"""The episode: one two-phase step of MEXONE under CTC + compensator, as pure JAX functions.
+
+``Episode(cfg)`` builds (once, in Python) the MuJoCo/MJX models (true and estimated), the
+reference gait and the gains; its methods are pure functions of arrays:
+
+* ``reset(key) -> EnvState``: the reference's first state plus the initial deviations of the leg
+  joint angles and velocities (the same in every episode, as the paper's §4, or drawn per episode:
+  ``init.mode``); the base is shifted vertically so the stance sole stays on the floor.
+* ``step(state, u) -> (state, out)``: P1 (eq. 3) + the compensation torques u on the six
+  compensation joints → actuators → MJX step(s) → sole forces → ZMP deviation → reward. A fall
+  (base too low or tilted, a non-foot body near the floor) or a non-finite state ends the episode:
+  the state is frozen at its last finite value and ``done`` is set; NaN never propagates.
+* ``rollout(theta, key, ...)``: ``lax.scan`` over the window with the SAM policy (eq. 4), and the
+  ENAC statistics ψ = Σ γᵏ ∇θ log π(u_k|x_k) and R = Σ γᵏ r_k accumulated inside the scan.
+  Batch with ``jax.vmap`` over keys.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from . import controller as ctl
+from . import zmp
+from .config import Config, resolve_path
+from .gait import build_reference
+from .robot import robot_spec, load_model
+
+
+@struct.dataclass
+class EnvState:
+    d: mjx.Data
+    k: jax.Array          # step index into the reference
+    F: jax.Array          # (2, 4) sole forces of the last physics step
+    dzmp: jax.Array       # (2,) last ZMP deviation (the ACTOR's input)
+    r: jax.Array          # last reward (the SAM's r̂)
+    done: jax.Array       # episode over (fell or non-finite)
+    fell: jax.Array
+
+
+@struct.dataclass
+class EpisodeStats:
+    """Per-episode accumulators (sums over the steps before a fall)."""
+    n: jax.Array
+    sx2: jax.Array
+    sy2: jax.Array
+    max_x: jax.Array
+    max_y: jax.Array
+    inside: jax.Array
+    qerr2: jax.Array      # sum of mean-square leg joint angle errors
+    verr2: jax.Array      # sum of mean-square leg joint velocity errors
+    ret: jax.Array        # undiscounted return
+
+
+def _zeros_stats(dtype):
+    z = jnp.zeros((), dtype)
+    return EpisodeStats(n=z, sx2=z, sy2=z, max_x=z, max_y=z, inside=z, qerr2=z, verr2=z, ret=z)
+
+
+class Episode:
+    def __init__(self, cfg: Config, reference=None):
+        self.cfg = cfg
+        path = resolve_path(cfg.model.path)
+        m = load_model(path)
+        m.opt.timestep = cfg.sim.timestep
+        m.opt.iterations = cfg.sim.solver_iterations
+        m.opt.ls_iterations = cfg.sim.ls_iterations
+        if not cfg.sim.joint_limits:
+            m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_LIMIT)
+        self.mj_model = m
+        spec = robot_spec(m, cfg.model.compensation_joints, source=str(path))
+        me = cfg.model_error
+        self.mj_model_hat = ctl.estimated_model(
+            m, me.mass_rel, me.com_rel, me.inertia_rel, seed=me.seed if me.random else None)
+        self.mx = mjx.put_model(m)
+        self.mx_hat = mjx.put_model(self.mj_model_hat)
+        self.spec = spec.with_contacts(self.mx, m)
+        self.ref = reference if reference is not None else build_reference(m, spec, cfg.gait)
+        self.gains = ctl.make_gains(self.spec, cfg.controller.gains)
+        self.horizon = self.ref.horizon
+        r = self.ref
+        f32 = jnp.float32
+        self._q0 = jnp.asarray(r.q0, f32)
+        self._dq0 = jnp.asarray(r.dq0, f32)
+        self._ddq0 = jnp.asarray(r.ddq0, f32)
+        self._F0 = jnp.asarray(r.F0.reshape(r.horizon, 8), f32)
+        self._contact = jnp.asarray(r.contact, f32)
+        self._phase = jnp.asarray(r.phase, jnp.int32)
+        self._kp = jnp.asarray(self.gains.kp, f32)
+        self._kv = jnp.asarray(self.gains.kv, f32)
+        sp = self.spec
+        self._comp_dof = jnp.asarray(sp.joint_dof[sp.comp_index])
+        legs = sp.leg_index.reshape(-1)
+        self._leg_q = jnp.asarray(sp.joint_qpos[legs])
+        self._leg_v = jnp.asarray(sp.joint_dof[legs])
+        pos_joints = [i for i in legs if i not in set(sp.comp_index.tolist())]
+        self._pos_q = jnp.asarray(sp.joint_qpos[pos_joints])
+        self._pos_v = jnp.asarray(sp.joint_dof[pos_joints])
+        self._comp_q = jnp.asarray(sp.joint_qpos[sp.comp_index])
+        self._comp_v = jnp.asarray(sp.joint_dof[sp.comp_index])
+        foot_tree = set()
+        for b in range(m.nbody):
+            a = b
+            while a > 0:
+                if a in set(sp.foot_bodies.tolist()):
+                    foot_tree.add(b)
+                    break
+                a = int(m.body_parentid[a])
+        self._check_bodies = jnp.asarray([b for b in range(1, m.nbody) if b not in foot_tree])
+        self.stance = 0 if r.info["stance"] == "right" else 1
+        rng = np.random.default_rng(cfg.init.seed)
+        self._fixed_dev = (jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.joint_dev, f32),
+                           jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.vel_dev, f32))
+        self._weight = float(self.spec.mass * 9.81)
+        self._lim = jnp.asarray(np.where(np.isfinite(sp.torque_limit), sp.torque_limit, 1e9)
+                                * cfg.controller.torque_limit_scale, f32)
+        self._d0 = mjx.make_data(self.mx)
+
+    # ------------------------------------------------------------------ reset
+    def initial_deviation(self, key):
+        c = self.cfg.init
+        if c.mode == "fixed":
+            return self._fixed_dev
+        k1, k2 = jax.random.split(key)
+        n = self._leg_q.shape[0]
+        return (jax.random.uniform(k1, (n,), minval=-1, maxval=1) * c.joint_dev,
+                jax.random.uniform(k2, (n,), minval=-1, maxval=1) * c.vel_dev)
+
+    def reset(self, key, deviation=None) -> EnvState:
+        dq, dv = self.initial_deviation(key) if deviation is None else deviation
+        qpos = self._q0[0].at[self._leg_q].add(dq)
+        qvel = self._dq0[0].at[self._leg_v].add(dv)
+        d = self._d0.replace(qpos=qpos, qvel=qvel)
+        d = mjx.kinematics(self.mx, d)
+        site = int(self.spec.sole_sites[self.stance])
+        # the stance sole starts at the static penetration of the soft contact under the weight
+        dz = d.site_xpos[site, 2] - (float(self.ref.feet[0, self.stance, 2]) - self.cfg.init.sole_penetration)
+        qpos = qpos.at[2].add(-dz)
+        d = self._d0.replace(qpos=qpos, qvel=qvel)
+        F0 = self._F0[0].reshape(2, 4)
+        z = jnp.zeros((), jnp.float32)
+        return EnvState(d=d, k=jnp.zeros((), jnp.int32), F=F0, dzmp=jnp.zeros(2, jnp.float32),
+                        r=z, done=jnp.zeros((), bool), fell=jnp.zeros((), bool))
+
+    # ------------------------------------------------------------------ step
+    def _fallen(self, d):
+        c = self.cfg.fall
+        zb = d.qpos[2]
+        up = d.xmat[self.spec.base_body][:, 2]
+        tilt = jnp.arccos(jnp.clip(up[2], -1.0, 1.0))
+        low = jnp.min(d.xpos[self._check_bodies, 2])
+        return (zb < c.min_base_height) | (tilt > c.max_tilt) | (low < c.min_body_height)
+
+    def step(self, s: EnvState, u, reward_fn: Callable):
+        """One control step. u: (6,) compensation torques on the compensation joints."""
+        mx, sp = self.mx, self.spec
+        k = jnp.minimum(s.k, self.horizon - 1)
+        d = mjx.fwd_position(mx, s.d)
+        d = mjx.fwd_velocity(mx, d)
+        if self.cfg.controller.contacts == "reference":
+            in_contact = self._contact[k]
+        else:
+            in_contact = (jnp.sum(s.F, axis=1) > 0.02 * self._weight).astype(jnp.float32)
+        gains = ctl.Gains(kp=self._kp, kv=self._kv)
+        p1 = ctl.computed_torque(sp, gains, mx, self.mx_hat, d, self._q0[k], self._dq0[k],
+                                 self._ddq0[k], in_contact, form=self.cfg.controller.form)
+        tau = p1.at[jnp.asarray(sp.comp_index)].add(u)
+        tau = jnp.clip(tau, -self._lim, self._lim)
+        d = d.replace(ctrl=tau)
+        d = mjx.fwd_actuation(mx, d)
+        d = mjx.fwd_acceleration(mx, d)
+        d = mjx.solve(mx, d)
+        d = mjx.euler(mx, d)
+        for _ in range(self.cfg.sim.substeps - 1):
+            d = mjx.step(mx, d)
+        F = zmp.sole_forces(sp, mx, d)
+        pts = zmp.sole_points_world(sp, d)[..., :2].reshape(8, 2)
+        dz = zmp.zmp_error(F.reshape(8), self._F0[k], pts)
+        r = reward_fn(dz[0], dz[1])
+        finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.isfinite(F))
+        fell_now = ~finite | self._fallen(d)
+        live = ~s.done & ~fell_now
+        new_d = jax.tree_util.tree_map(lambda a, b: jnp.where(live, a, b), d, s.d)
+        cop, Fr = zmp.center_of_pressure(F.reshape(8), pts)
+        active = F.reshape(8) > 0.01 * self._weight
+        margin = zmp.support_polygon_margin(cop, pts, active)
+        q, v = new_d.qpos, new_d.qvel
+        kk = jnp.minimum(k + 1, self.horizon - 1)
+        out = dict(
+            dzmp=jnp.where(live, dz, 0.0), r=jnp.where(live, r, 0.0),
+            inside=live & (margin >= 0.002),
+            qerr_pos=self._q0[kk][self._pos_q] - q[self._pos_q],
+            qerr_comp=self._q0[kk][self._comp_q] - q[self._comp_q],
+            verr_comp=self._dq0[kk][self._comp_v] - v[self._comp_v],
+            qerr_leg=self._q0[kk][self._leg_q] - q[self._leg_q],
+            verr_leg=self._dq0[kk][self._leg_v] - v[self._leg_v],
+            tau_comp=tau[jnp.asarray(sp.comp_index)], live=live, phase=self._phase[k],
+            F=F, base_err=ctl.position_error(sp, q, self._q0[kk])[:6],
+        )
+        ns = EnvState(d=new_d, k=s.k + 1,
+                      F=jnp.where(live, F, s.F), dzmp=jnp.where(live, dz, s.dzmp),
+                      r=jnp.where(live, r, s.r), done=s.done | fell_now,
+                      fell=s.fell | (fell_now & ~s.done))
+        return ns, out
+
+    # ------------------------------------------------------------------ rollout
+    def rollout(self, key, reward_fn, actor_apply=None, theta=None, sigma_fn=None,
+                mode: str = "stochastic", gamma: float = 1.0, record: bool = False,
+                deviation=None):
+        """One episode. mode: 'stochastic' (SAM sampling, ψ and R), 'mean' (σ = 0), 'ctc' (u = 0).
+
+        Returns (psi, R, stats: EpisodeStats, fell, traj) where traj holds per-step records if
+        ``record`` else None. Pure; vmap over ``key`` for a batch.
+        """
+        k_reset, k_run = jax.random.split(key)
+        s0 = self.reset(k_reset, deviation)
+        K = 0 if theta is None else theta.shape[0]
+        psi0 = jnp.zeros((K,), jnp.float32)
+        keys = jax.random.split(k_run, self.horizon)
+
+        def body(carry, xs):
+            s, psi, R, st, disc = carry
+            kk = xs
+            if mode == "ctc":
+                u = jnp.zeros(6, jnp.float32)
+                g = psi0
+            else:
+                x = s.dzmp
+                if mode == "mean":
+                    u = actor_apply(theta, x)
+                    g = psi0
+                else:
+                    mu, vjp = jax.vjp(lambda th: actor_apply(th, x), theta)
+                    sigma = sigma_fn(s.r)
+                    eps = jax.random.normal(kk, mu.shape, mu.dtype)
+                    u = mu + sigma * eps
+                    (g,) = vjp(eps / sigma)          # ∇θ log π = J_μᵀ (u − μ)/σ²
+            was_live = ~s.done
+            s, out = self.step(s, u, reward_fn)
+            live = out["live"]
+            w = jnp.where(was_live, disc, 0.0)
+            psi = psi + w * g
+            R = R + jnp.where(live, disc * out["r"], 0.0)
+            dz = out["dzmp"]
+            lf = live.astype(jnp.float32)
+            st = EpisodeStats(
+                n=st.n + lf, sx2=st.sx2 + lf * dz[0] ** 2, sy2=st.sy2 + lf * dz[1] ** 2,
+                max_x=jnp.maximum(st.max_x, jnp.abs(dz[0])), max_y=jnp.maximum(st.max_y, jnp.abs(dz[1])),
+                inside=st.inside + out["inside"].astype(jnp.float32),
+                qerr2=st.qerr2 + lf * jnp.mean(out["qerr_leg"] ** 2),
+                verr2=st.verr2 + lf * jnp.mean(out["verr_leg"] ** 2),
+                ret=st.ret + out["r"])
+            rec = out if record else None
+            return (s, psi, R, st, disc * gamma), rec
+
+        init = (s0, psi0, jnp.zeros((), jnp.float32), _zeros_stats(jnp.float32),
+                jnp.ones((), jnp.float32))
+        (s, psi, R, st, _), traj = jax.lax.scan(body, init, keys)
+        return psi, R, st, s.fell, traj
+
+
+def summarize(stats: EpisodeStats, fell, horizon: int) -> dict:
+    """Episode metrics in the units of the eval JSON (arrays over a batch → means)."""
+    n = np.maximum(np.asarray(stats.n), 1.0)
+    rx = np.sqrt(np.asarray(stats.sx2) / n)
+    ry = np.sqrt(np.asarray(stats.sy2) / n)
+    return {
+        "episodes": int(np.size(n)),
+        "fell": int(np.sum(np.asarray(fell))),
+        "zmp_rms_x_mm": float(np.mean(rx) * 1e3),
+        "zmp_rms_y_mm": float(np.mean(ry) * 1e3),
+        "zmp_rms_mm": float(np.mean(np.sqrt(rx ** 2 + ry ** 2)) * 1e3),
+        "zmp_max_x_mm": float(np.max(np.asarray(stats.max_x)) * 1e3),
+        "zmp_max_y_mm": float(np.max(np.asarray(stats.max_y)) * 1e3),
+        "zmp_inside_fraction": float(np.mean(np.asarray(stats.inside) / horizon)),
+        "joint_pos_rms_rad": float(np.mean(np.sqrt(np.asarray(stats.qerr2) / n))),
+        "joint_vel_rms_rad_s": float(np.mean(np.sqrt(np.asarray(stats.verr2) / n))),
+        "return": float(np.mean(np.asarray(stats.ret))),
+    }
+
+
+
