@@ -95,7 +95,7 @@ class ControllerConfig:
     torque_limit_scale: float = f(1.0, lo=0.0, lo_open=True)
     # which soles the projected form treats as rigid contacts: the gait plan's schedule, or the
     # measured sole forces (> 2 % of the weight)
-    contacts: Literal["reference", "measured"] = "reference"
+    contacts: Literal["reference", "measured", "stance"] = "reference"
 
 
 @dataclass(frozen=True)
@@ -157,7 +157,8 @@ class EnacConfig:
     batch_size: int = f(32, lo=1, hi=1 << 20)
     gamma: float = f(1.0, lo=0.0, hi=1.0)
     ridge: float = f(1e-6, lo=0.0)
-    forgetting: float = f(0.0, lo=0.0, hi=1.0)     # weight of the previous statistics
+    forgetting: float = f(1.0, lo=0.0, hi=1.0)     # weight of the previous statistics per update
+    post_step_decay: float = f(0.0, lo=0.0, hi=1.0)  # statistics kept (scaled) after an actor step
     gate_eps: float = f(math.pi, lo=0.0, hi=math.pi)  # angle gate [rad]; π: always step
     step: Literal["fixed", "schedule", "trust_region"] = "trust_region"
     alpha: float = f(0.1, lo=0.0, lo_open=True)

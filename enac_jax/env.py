@@ -55,11 +55,12 @@ class EpisodeStats:
     qerr2: jax.Array      # sum of mean-square leg joint angle errors
     verr2: jax.Array      # sum of mean-square leg joint velocity errors
     ret: jax.Array        # undiscounted return
+    sig: jax.Array        # sum of the SAM σ over the steps
 
 
 def _zeros_stats(dtype):
     z = jnp.zeros((), dtype)
-    return EpisodeStats(n=z, sx2=z, sy2=z, max_x=z, max_y=z, inside=z, qerr2=z, verr2=z, ret=z)
+    return EpisodeStats(n=z, sx2=z, sy2=z, max_x=z, max_y=z, inside=z, qerr2=z, verr2=z, ret=z, sig=z)
 
 
 class Episode:
@@ -162,10 +163,16 @@ class Episode:
         k = jnp.minimum(s.k, self.horizon - 1)
         d = mjx.fwd_position(mx, s.d)
         d = mjx.fwd_velocity(mx, d)
+        loaded = jnp.sum(s.F, axis=1) > 0.02 * self._weight
         if self.cfg.controller.contacts == "reference":
-            in_contact = self._contact[k]
+            # a sole the plan puts on the floor counts once it carries load; the stance sole of
+            # the window always counts (a landing foot is not treated as rigid before it lands)
+            stance = jnp.arange(2) == self.stance
+            in_contact = ((self._contact[k] > 0) & (loaded | stance)).astype(jnp.float32)
+        elif self.cfg.controller.contacts == "stance":
+            in_contact = (jnp.arange(2) == self.stance).astype(jnp.float32)
         else:
-            in_contact = (jnp.sum(s.F, axis=1) > 0.02 * self._weight).astype(jnp.float32)
+            in_contact = loaded.astype(jnp.float32)
         gains = ctl.Gains(kp=self._kp, kv=self._kv)
         p1 = ctl.computed_torque(sp, gains, mx, self.mx_hat, d, self._q0[k], self._dq0[k],
                                  self._ddq0[k], in_contact, form=self.cfg.controller.form)
@@ -226,6 +233,7 @@ class Episode:
         def body(carry, xs):
             s, psi, R, st, disc = carry
             kk = xs
+            sigma = jnp.zeros((), jnp.float32)
             if mode == "ctc":
                 u = jnp.zeros(6, jnp.float32)
                 g = psi0
@@ -254,7 +262,7 @@ class Episode:
                 inside=st.inside + out["inside"].astype(jnp.float32),
                 qerr2=st.qerr2 + lf * jnp.mean(out["qerr_leg"] ** 2),
                 verr2=st.verr2 + lf * jnp.mean(out["verr_leg"] ** 2),
-                ret=st.ret + out["r"])
+                ret=st.ret + out["r"], sig=st.sig + lf * sigma)
             rec = out if record else None
             return (s, psi, R, st, disc * gamma), rec
 

@@ -49,7 +49,7 @@ SET_NAMES = ("NB", "NS", "ZE", "PS", "PB")
 # --------------------------------------------------------------------------------------------
 # Triangular membership
 # --------------------------------------------------------------------------------------------
-def triangular(x, a, b, c):
+def triangular(x, a, b, c, left_shoulder=None, right_shoulder=None):
     """Triangular membership μ(x; a, b, c) with feet a, c and peak b (a ≤ b ≤ c), elementwise.
 
     μ = 0 for x ≤ a, rises linearly to 1 at x = b, falls linearly to 0 at x = c.  Shoulders:
@@ -58,6 +58,12 @@ def triangular(x, a, b, c):
       set saturates for inputs far to the left (NB of §3.2, SMALL of Fig. 4);
     * ``b == c`` -- right shoulder: μ = 1 for every x ≥ b (PB, HUGE);
     * ``a == b == c`` -- both shoulders: μ ≡ 1.
+
+    ``left_shoulder`` / ``right_shoulder`` (bool arrays, optional) state the shoulders explicitly
+    instead of inferring them from a == b / b == c.  A side that is *not* a shoulder but has zero
+    width (e.g. a learned width that underflowed, c − h == c in floating point) is then a step:
+    the set degenerates to a spike (μ = 1 only at x = b) instead of silently turning into a
+    shoulder that is 1 on a whole half-line.  The ACTOR passes the flags.
 
     All arguments broadcast against each other.  Values are in [0, 1]; degenerate widths never
     divide by zero (the denominators are replaced by 1 inside ``jnp.where`` before dividing), so
@@ -70,8 +76,12 @@ def triangular(x, a, b, c):
     right_w = c - b
     has_left = left_w > 0
     has_right = right_w > 0
-    rise = jnp.where(has_left, (x - a) / jnp.where(has_left, left_w, 1.0), 1.0)
-    fall = jnp.where(has_right, (c - x) / jnp.where(has_right, right_w, 1.0), 1.0)
+    ls = ~has_left if left_shoulder is None else jnp.asarray(left_shoulder, bool)
+    rs = ~has_right if right_shoulder is None else jnp.asarray(right_shoulder, bool)
+    rise = jnp.where(has_left, (x - a) / jnp.where(has_left, left_w, 1.0), (x >= b).astype(x.dtype))
+    fall = jnp.where(has_right, (c - x) / jnp.where(has_right, right_w, 1.0), (x <= b).astype(x.dtype))
+    rise = jnp.where(ls, 1.0, rise)
+    fall = jnp.where(rs, 1.0, fall)
     return jnp.clip(jnp.minimum(rise, fall), 0.0, 1.0)
 
 
@@ -232,6 +242,10 @@ same way -- flip the knee entries if the model's knee axis is reversed.
 """
 
 
+_NB_ONLY = np.array([True, False, False, False, False])  # left shoulder: NB only
+_PB_ONLY = np.array([False, False, False, False, True])  # right shoulder: PB only
+
+
 def _ordered_centres(raw):
     """Layer-2 centres from raw parameters: c_0 = raw_0, c_k = c_{k−1} + softplus(raw_k).
 
@@ -253,7 +267,7 @@ def _raw_centres_init(dtype):
 def _const_init(value, dtype):
     def init(key, shape):
         del key
-        return jnp.full(shape, value, dtype)
+        return jnp.asarray(np.full(shape, value), dtype)
     return init
 
 
@@ -334,9 +348,13 @@ class FuzzyActor(nn.Module):
         def cons_init(key, shape):
             if scale > 0:
                 return scale * jax.random.normal(key, shape, pd)
-            return jnp.zeros(shape, pd)
+            return jnp.asarray(np.zeros(shape), pd)
 
         self.consequent = self.param("consequent", cons_init, (25, n_cons))
+
+    def _create_params(self):
+        """No-op method for ``init(..., method=)``: accessing a field runs setup() only."""
+        return self.consequent
 
     def antecedents(self):
         """Feet/peaks (a, b, c), each (2, 5), of the layer-2 sets (rows: Δx, Δy; cols: NB..PB)."""
@@ -362,7 +380,10 @@ class FuzzyActor(nn.Module):
         a, b, c = self.antecedents()
         dtype = jnp.result_type(x.dtype, a.dtype)
         z = x.astype(dtype) * jnp.asarray(self.input_scale, dtype)
-        return triangular(z[..., :, None], a.astype(dtype), b.astype(dtype), c.astype(dtype))
+        return triangular(
+            z[..., :, None], a.astype(dtype), b.astype(dtype), c.astype(dtype),
+            left_shoulder=_NB_ONLY, right_shoulder=_PB_ONLY,
+        )
 
     def __call__(self, x):
         # layers 1-2: input scaling, fuzzification
@@ -391,7 +412,8 @@ def actor_init(key, layout: str = "full", **module_kwargs):
     paper's count).
     """
     module = FuzzyActor(layout=layout, **module_kwargs)
-    params = jax.jit(module.init)(key, jnp.zeros((2,), module.param_dtype))
+    # Create the parameters without running the forward pass (setup() only): no compilation.
+    params = module.init(key, method=FuzzyActor._create_params)
     if module.n_out == 6:
         n = param_count(params)
         expected = EXPECTED_COUNTS[layout]

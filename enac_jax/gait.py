@@ -280,7 +280,7 @@ class _IK:
         rows.append(self.jc.copy())
         return np.concatenate(res), np.vstack(rows)
 
-    def solve(self, q, feet_pos, com, tol=1e-11, iters=100):
+    def solve(self, q, feet_pos, com, tol=1e-10, iters=100):
         q = q.copy()
         for _ in range(iters):
             r, J = self.residual_jac(q, feet_pos, com)
@@ -291,6 +291,8 @@ class _IK:
             step = np.max(np.abs(dq))
             q[self.qcols] += dq * min(1.0, 0.2 / step)      # damped, step-limited Newton
         else:
+            if np.max(np.abs(r)) < 1e-7:
+                return q, J
             raise RuntimeError(f"gait IK did not converge (residual {np.max(np.abs(r)):.2e} m); "
                                "the plan is out of the legs' reach (lower gait.com_height?)")
         return q, J

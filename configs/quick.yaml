@@ -1,0 +1,10 @@
+# CPU default (make train): minutes on 2 cores, compile included.
+enac:
+  mode: batched
+  batch_size: 16
+  step: trust_region
+  eps_kl: 0.05
+  ridge: 1.0e-4
+train:
+  updates: 40
+  checkpoint_every: 10

@@ -1,0 +1,196 @@
+"""enac-jax command line: train | eval | plot | gait | bench | render.
+
+Bad input (config key, type, range, missing file, model without sole points, output folder not
+ours) is one line on stderr and exit status 2, with nothing written.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="enac-jax", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("train", help="train the compensator with ENAC")
+    t.add_argument("--config", default="configs/quick.yaml")
+    t.add_argument("--out", default=None, help="run folder (default runs/<config name>)")
+    t.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    t.add_argument("--resume", default=None, metavar="DIR", help="continue a run to train.updates")
+    t.add_argument("--force", action="store_true", help="resume even if the config changed")
+    t.add_argument("--init-from", default=None, metavar="DIR", help="start from another run's θ")
+    t.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
+    t.add_argument("--no-progress", action="store_true")
+    e = sub.add_parser("eval", help="evaluate a run (or CTC alone) and print JSON")
+    e.add_argument("--run", default=None)
+    e.add_argument("--config", default=None)
+    e.add_argument("--controller", choices=["ctc", "learned"], default=None)
+    e.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    e.add_argument("--out", default=None, help="folder for the CTC figures (eval --controller ctc)")
+    e.add_argument("--no-heldout-model", action="store_true")
+    pl = sub.add_parser("plot", help="redraw a run's figures from its files")
+    pl.add_argument("--run", required=True)
+    g = sub.add_parser("gait", help="write the reference gait figure and JSON summary")
+    g.add_argument("--config", default="configs/paper.yaml")
+    g.add_argument("--out", default="runs/gait")
+    g.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    b = sub.add_parser("bench", help="throughput benchmark (benchmarks/throughput.py)")
+    b.add_argument("args", nargs=argparse.REMAINDER)
+    r = sub.add_parser("render", help="video of the learned step (MuJoCo renderer)")
+    r.add_argument("--run", required=True)
+    r.add_argument("--out", default=None)
+    return p
+
+
+def _fail(msg: str) -> int:
+    print(f"enac-jax: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    from .config import ConfigError
+    from .robot import RobotError
+    try:
+        return _dispatch(args)
+    except (ConfigError, RobotError) as e:
+        return _fail(str(e))
+    except KeyboardInterrupt:
+        print("enac-jax: interrupted", file=sys.stderr)
+        return 130
+
+
+def _load_cfg(path, overrides):
+    from .config import load
+    cfg = load(path, overrides)
+    from .config import resolve_path
+    mp = resolve_path(cfg.model.path)
+    if not mp.exists():
+        from .config import ConfigError
+        raise ConfigError(f"model.path: {cfg.model.path}: model file not found")
+    return cfg
+
+
+def _dispatch(args) -> int:
+    if args.cmd == "train":
+        from .train import resume_config_check, train
+        if args.resume:
+            run = Path(args.resume)
+            from .config import ConfigError
+            if not (run / "enac_run.json").exists():
+                raise ConfigError(f"{run}: not an enac-jax run folder (nothing to resume)")
+            cfg_path = run / "config.yaml" if args.config == "configs/quick.yaml" else args.config
+            cfg = _load_cfg(cfg_path, args.overrides)
+            resume_config_check(run, cfg, args.force)
+            train(cfg, run, resume=True, progress=not args.no_progress)
+            return 0
+        cfg = _load_cfg(args.config, args.overrides)
+        out = Path(args.out) if args.out else Path("runs") / Path(args.config).stem
+        train(cfg, out, init_from=args.init_from, overwrite=args.overwrite,
+              progress=not args.no_progress)
+        return 0
+    if args.cmd == "eval":
+        if args.run and args.controller != "ctc":
+            from .evaluate import evaluate_run
+            from .train import load_run
+            cfg, tr, ts = load_run(args.run)
+            print(json.dumps(evaluate_run(cfg, tr, ts, heldout_model=not args.no_heldout_model), indent=1))
+            return 0
+        from .config import ConfigError
+        if not args.config:
+            raise ConfigError("eval: give --run DIR, or --config FILE --controller ctc")
+        cfg = _load_cfg(args.config, args.overrides)
+        from .evaluate import ctc_summary
+        s, traj, tr = ctc_summary(cfg)
+        if args.out:
+            _ctc_figures(Path(args.out), traj, tr)
+        print(json.dumps(s, indent=1))
+        return 0
+    if args.cmd == "plot":
+        from .plots import plot_run
+        from .config import ConfigError
+        run = Path(args.run)
+        if not (run / "metrics.jsonl").exists():
+            raise ConfigError(f"{run}: no metrics.jsonl (not an enac-jax run folder)")
+        for p in plot_run(run):
+            print(p)
+        return 0
+    if args.cmd == "gait":
+        return _gait(args)
+    if args.cmd == "bench":
+        import runpy
+        sys.argv = ["throughput.py"] + list(args.args)
+        from .config import PACKAGE_ROOT
+        runpy.run_path(str(PACKAGE_ROOT / "benchmarks" / "throughput.py"), run_name="__main__")
+        return 0
+    if args.cmd == "render":
+        return _render(args)
+    return 2
+
+
+def _ctc_figures(out: Path, traj, tr):
+    import numpy as np
+    from .plots import plot_run
+    out.mkdir(parents=True, exist_ok=True)
+    keep = ("dzmp", "qerr_pos", "qerr_comp", "verr_comp", "tau_comp", "phase", "live", "F")
+    np.savez(out / "traces_first.npz", dt=tr.ep.ref.dt, **{k: traj[k] for k in keep})
+    (out / "metrics.jsonl").touch()
+    plot_run(out)
+
+
+def _gait(args) -> int:
+    import numpy as np
+    from .config import resolve_path
+    from .gait import build_reference
+    from .plots import plot_reference
+    from .robot import load_model, robot_spec
+    from .zmp import support_polygon_margin
+    cfg = _load_cfg(args.config, args.overrides)
+    m = load_model(resolve_path(cfg.model.path))
+    spec = robot_spec(m, cfg.model.compensation_joints, source=cfg.model.path)
+    ref = build_reference(m, spec, cfg.gait)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    fig = plot_reference(ref, spec, out / "reference.png")
+    pts = ref.sole_points.reshape(ref.horizon, 8, 2)
+    act = np.repeat(ref.contact, 4, axis=1)
+    margin = np.asarray(support_polygon_margin(ref.zmp_mb, pts, act))
+    e = ref.zmp_mb - ref.zmp_plan
+    summary = {
+        "samples": ref.horizon, "dt": ref.dt, **ref.info,
+        "zmp_multibody_vs_plan_max_mm": float(np.max(np.linalg.norm(e, axis=1)) * 1e3),
+        "zmp_multibody_vs_plan_rms_mm": float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))) * 1e3),
+        "zmp_min_margin_mm": float(margin.min() * 1e3),
+        "swing_clearance_m": float(ref.feet[:, :, 2].max()),
+        "vertical_force_N": [float(ref.vertical_force.min()), float(ref.vertical_force.max())],
+        "figure": str(fig),
+    }
+    (out / "gait.json").write_text(json.dumps(summary, indent=1))
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+def _render(args) -> int:
+    import os
+    from .config import ConfigError
+    run = Path(args.run)
+    if not (run / "enac_run.json").exists():
+        raise ConfigError(f"{run}: not an enac-jax run folder")
+    backend = os.environ.get("MUJOCO_GL", "egl")
+    try:
+        import mujoco
+        os.environ.setdefault("MUJOCO_GL", backend)
+        from .train import load_run
+        cfg, tr, ts = load_run(run)
+        renderer = mujoco.Renderer(tr.ep.mj_model, 240, 320)
+    except Exception as e:  # no EGL / OSMesa
+        return _fail(f"render: no headless OpenGL ({type(e).__name__}); install EGL (libegl1) or "
+                     "OSMesa (libosmesa6) and set MUJOCO_GL=egl or osmesa")
+    import imageio  # noqa: F401  (optional)
+    return _fail("render: frames rendered but no video writer; pip install imageio") if renderer else 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

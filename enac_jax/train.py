@@ -1,0 +1,310 @@
+"""The training loop: one jitted ENAC update of (state, key), metrics, Orbax checkpoints, resume.
+
+``Trainer(cfg)`` builds the episode, the ACTOR, the SAM and the optimizer once; ``update(state)``
+is a pure, jitted function: N rollouts (``jax.vmap`` over keys) → ψ, R per rollout → falls and
+NaNs masked out of the statistics → ``enac.enac_update`` (critic, gate, natural-gradient step).
+Batched mode uses N = ``enac.batch_size`` rollouts per update; sequential mode (the paper's) is
+the same function with one episode per update and statistics accumulated across episodes.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from . import enac, fuzzy, policy
+from .config import Config, ConfigError, diff, dump, load, to_dict
+from .env import Episode, EpisodeStats
+
+MARKER = "enac_run.json"
+
+
+@struct.dataclass
+class TrainState:
+    theta: jax.Array
+    opt_state: optax.OptState
+    stats: enac.EnacStats
+    w_ref: jax.Array
+    key: jax.Array
+    update: jax.Array
+
+
+def reward_params(cfg: Config) -> fuzzy.RewardParams:
+    r = cfg.reward
+    return fuzzy.RewardParams(x_small_end=r.x_small, x_medium_peak=r.x_medium, x_huge_start=r.x_huge,
+                              y_small_end=r.y_small, y_medium_peak=r.y_medium, y_huge_start=r.y_huge,
+                              good=r.good)
+
+
+class Trainer:
+    def __init__(self, cfg: Config, episode: Episode | None = None):
+        self.cfg = cfg
+        self.ep = episode if episode is not None else Episode(cfg)
+        a = cfg.actor
+        self.module, params0 = fuzzy.actor_init(
+            jax.random.PRNGKey(cfg.train.seed), layout=a.layout,
+            input_scale=(a.input_scale_x, a.input_scale_y), torque_scale=a.torque_scale)
+        self.theta0, self.unravel = fuzzy.flatten_params(params0)
+        self.K = int(self.theta0.shape[0])
+        self.apply = fuzzy.make_apply_fn(self.module, self.unravel)
+        rp = reward_params(cfg)
+        self.reward_fn = lambda dx, dy: fuzzy.zmp_reinforcement(dx, dy, rp)
+        pc = cfg.policy
+        self.sigma_fn = lambda r: policy.sam_sigma(r, pc.sigma_scale, pc.sigma_min)
+        e = cfg.enac
+        self.batch = 1 if e.mode == "sequential" else e.batch_size
+        self.optimizer = enac.make_optimizer(
+            mode=e.step, alpha=e.alpha, eps_kl=e.eps_kl,
+            schedule={"kind": "exponential", "decay": 0.98} if e.step == "schedule" else None,
+            max_norm=e.max_norm or None)
+        self.update = jax.jit(self._update)
+        self.evaluate = jax.jit(self._evaluate, static_argnames=("mode", "record", "n"))
+
+    # ------------------------------------------------------------------ state
+    def init_state(self) -> TrainState:
+        key = jax.random.PRNGKey(self.cfg.train.seed)
+        return TrainState(theta=self.theta0, opt_state=self.optimizer.init(self.theta0),
+                          stats=enac.stats_init(self.K, self.theta0.dtype),
+                          w_ref=jnp.zeros_like(self.theta0), key=key,
+                          update=jnp.zeros((), jnp.int32))
+
+    # ------------------------------------------------------------------ rollouts
+    def rollouts(self, theta, key, n, mode="stochastic", record=False, deviation=None):
+        keys = jax.random.split(key, n)
+        fn = lambda k: self.ep.rollout(k, self.reward_fn, self.apply, theta, self.sigma_fn,
+                                       mode=mode, gamma=self.cfg.enac.gamma, record=record,
+                                       deviation=deviation)
+        return jax.vmap(fn)(keys)
+
+    def _update(self, ts: TrainState):
+        e = self.cfg.enac
+        key, k_roll = jax.random.split(ts.key)
+        psi, R, st, fell, _ = self.rollouts(ts.theta, k_roll, self.batch)
+        finite = jnp.all(jnp.isfinite(psi), axis=1) & jnp.isfinite(R)
+        ok = finite & ~fell
+        fall_frac = 1.0 - jnp.mean(ok.astype(jnp.float32))
+        skip = fall_frac > e.max_fall_fraction
+        mask = ok & ~skip
+        res = enac.enac_update(ts.theta, ts.opt_state, ts.stats, psi, R, mask.astype(psi.dtype),
+                               ridge=e.ridge, forgetting=e.forgetting, gate_eps=e.gate_eps,
+                               w_ref=ts.w_ref, optimizer=self.optimizer,
+                               post_step_decay=e.post_step_decay)
+        new = TrainState(theta=res.theta, opt_state=res.opt_state, stats=res.stats, w_ref=res.w_ref,
+                         key=key, update=ts.update + 1)
+        m = _episode_metrics(st, fell, mask)
+        m.update(w_norm=jnp.linalg.norm(jnp.where(jnp.isfinite(res.w), res.w, 0.0)),
+                 gate_angle=res.angle, stepped=res.stepped, fall_fraction=fall_frac, skipped=skip,
+                 theta_norm=jnp.linalg.norm(res.theta), J=res.J)
+        return new, m
+
+    def _evaluate(self, theta, key, mode="mean", record=False, n=1, deviation=None):
+        psi, R, st, fell, traj = self.rollouts(theta, key, n, mode=mode, record=record,
+                                               deviation=deviation)
+        return st, fell, traj
+
+
+def _episode_metrics(st: EpisodeStats, fell, mask):
+    w = mask.astype(jnp.float32)
+    nw = jnp.maximum(jnp.sum(w), 1.0)
+    n = jnp.maximum(st.n, 1.0)
+    mean = lambda x: jnp.sum(w * x) / nw
+    rx, ry = jnp.sqrt(st.sx2 / n), jnp.sqrt(st.sy2 / n)
+    return dict(
+        ret=mean(st.ret), zmp_rms_x_mm=1e3 * mean(rx), zmp_rms_y_mm=1e3 * mean(ry),
+        zmp_rms_mm=1e3 * mean(jnp.sqrt(rx ** 2 + ry ** 2)),
+        zmp_max_x_mm=1e3 * jnp.max(jnp.where(mask, st.max_x, 0.0)),
+        zmp_max_y_mm=1e3 * jnp.max(jnp.where(mask, st.max_y, 0.0)),
+        joint_pos_rms_rad=mean(jnp.sqrt(st.qerr2 / n)), joint_vel_rms_rad_s=mean(jnp.sqrt(st.verr2 / n)),
+        sigma=mean(st.sig / n), fell=jnp.sum(fell.astype(jnp.int32)))
+
+
+# --------------------------------------------------------------------------- run folders
+def check_out_dir(out: Path, overwrite: bool) -> None:
+    """Refuse folders that exist and are not ours, or are not writable (before touching them)."""
+    if out.exists():
+        if not out.is_dir():
+            raise ConfigError(f"{out}: output path exists and is not a folder")
+        contents = list(out.iterdir())
+        if contents and not (out / MARKER).exists():
+            raise ConfigError(f"{out}: output folder exists and is not an enac-jax run")
+        if contents and not overwrite:
+            raise ConfigError(f"{out}: run folder exists (use --resume {out} or --overwrite)")
+        if not os.access(out, os.W_OK):
+            raise ConfigError(f"{out}: output folder is not writable")
+    else:
+        parent = out.parent if str(out.parent) else Path(".")
+        p = parent
+        while not p.exists():
+            p = p.parent
+        if not os.access(p, os.W_OK):
+            raise ConfigError(f"{out}: cannot create output folder (parent not writable)")
+
+
+def _env_info(cfg: Config) -> dict:
+    import importlib.metadata as md
+    vers = {}
+    for p in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax", "orbax-checkpoint", "numpy"):
+        try:
+            vers[p] = md.version(p)
+        except md.PackageNotFoundError:
+            pass
+    return {"seed": cfg.train.seed, "versions": vers, "python": platform.python_version(),
+            "device": str(jax.devices()[0]), "platform": jax.default_backend(),
+            "host": platform.node(), "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+
+
+def _ckpt_manager(out: Path):
+    import orbax.checkpoint as ocp
+    opts = ocp.CheckpointManagerOptions(max_to_keep=3, create=True)
+    return ocp.CheckpointManager((out / "checkpoints").absolute(), options=opts)
+
+
+def _save(mgr, ts: TrainState, step: int):
+    import orbax.checkpoint as ocp
+    mgr.save(step, args=ocp.args.StandardSave(jax.device_get(ts)))
+    mgr.wait_until_finished()
+
+
+def restore_state(out: Path, template: TrainState, step=None):
+    """Latest (or given) complete checkpoint of a run; falls back to older ones if one is bad."""
+    import orbax.checkpoint as ocp
+    mgr = _ckpt_manager(out)
+    steps = sorted(mgr.all_steps(), reverse=True) if step is None else [step]
+    for s in steps:
+        try:
+            ts = mgr.restore(s, args=ocp.args.StandardRestore(jax.device_get(template)))
+            return ts, int(s)
+        except Exception as e:  # a truncated or corrupted checkpoint: try the previous one
+            print(f"warning: checkpoint {s} unreadable ({type(e).__name__}); trying an older one",
+                  file=sys.stderr)
+    return None, None
+
+
+def _to_py(m: dict) -> dict:
+    out = {}
+    for k, v in m.items():
+        v = np.asarray(v)
+        out[k] = v.item() if v.ndim == 0 else v.tolist()
+        if isinstance(out[k], float) and not np.isfinite(out[k]):
+            out[k] = None
+    return out
+
+
+def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | None = None,
+          overwrite: bool = False, progress: bool = True, stop_after: int | None = None) -> Path:
+    """Run (or resume) training into ``out``; returns the run folder."""
+    out = Path(out)
+    if resume:
+        if not (out / MARKER).exists():
+            raise ConfigError(f"{out}: not an enac-jax run folder (nothing to resume)")
+    else:
+        check_out_dir(out, overwrite)
+        if out.exists() and overwrite:
+            shutil.rmtree(out)
+    tr = Trainer(cfg)
+    ts = tr.init_state()
+    if init_from is not None:
+        src = Path(init_from)
+        if not (src / MARKER).exists():
+            raise ConfigError(f"{src}: --init-from is not an enac-jax run folder")
+        src_ts, _ = restore_state(src, ts)
+        if src_ts is None:
+            raise ConfigError(f"{src}: --init-from has no readable checkpoint")
+        if src_ts.theta.shape != ts.theta.shape:
+            raise ConfigError(f"{src}: --init-from θ has {src_ts.theta.shape[0]} parameters, "
+                              f"this config's ACTOR has {ts.theta.shape[0]}")
+        ts = ts.replace(theta=jnp.asarray(src_ts.theta), opt_state=tr.optimizer.init(src_ts.theta))
+    out.mkdir(parents=True, exist_ok=True)
+    metrics_path = out / "metrics.jsonl"
+    start = 0
+    if resume:
+        got, step = restore_state(out, ts)
+        if got is not None:
+            ts, start = jax.tree_util.tree_map(jnp.asarray, got), step
+        rows = [json.loads(l) for l in metrics_path.read_text().splitlines() if l.strip()] \
+            if metrics_path.exists() else []
+        rows = [r for r in rows if r["update"] < start]
+        metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    else:
+        dump(cfg, out / "config.yaml")
+        (out / MARKER).write_text(json.dumps(_env_info(cfg), indent=1))
+        metrics_path.write_text("")
+        _save_traces(tr, ts.theta, out / "traces_first.npz")
+    print(f"ACTOR '{cfg.actor.layout}': {tr.K} parameters; {tr.batch} rollouts/update, "
+          f"{tr.ep.horizon} steps/rollout", file=sys.stderr)
+    mgr = _ckpt_manager(out)
+    total = cfg.train.updates
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=total, initial=start, desc="ENAC", unit="upd", file=sys.stderr)
+    t_start = time.time()
+    with open(metrics_path, "a") as fh:
+        for u in range(start, total):
+            t0 = time.time()
+            ts, m = tr.update(ts)
+            m = _to_py(jax.device_get(m))
+            m["update"] = u
+            m["episodes"] = (u + 1) * tr.batch
+            m["wall_s"] = time.time() - t0
+            fh.write(json.dumps(m) + "\n")
+            fh.flush()
+            if m.get("skipped"):
+                print(f"warning: update {u}: {m['fall_fraction']:.0%} of rollouts fell; θ kept",
+                      file=sys.stderr)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(zmp=f"{m['zmp_rms_mm']:.1f}mm", ret=f"{m['ret']:.1f}")
+            if (u + 1) % cfg.train.checkpoint_every == 0 or u + 1 == total:
+                _save(mgr, ts, u + 1)
+            if stop_after is not None and u + 1 >= stop_after:
+                break
+    if bar is not None:
+        bar.close()
+    if int(ts.update) >= total:
+        _save_traces(tr, ts.theta, out / "traces_last.npz")
+        from . import plots
+        plots.plot_run(out)
+    print(f"done: {int(ts.update)} updates in {time.time() - t_start:.1f} s -> {out}", file=sys.stderr)
+    return out
+
+
+def _save_traces(tr: Trainer, theta, path: Path):
+    st, fell, traj = tr.evaluate(theta, jax.random.PRNGKey(0), mode="mean", record=True, n=1,
+                                 deviation=tr.ep._fixed_dev)
+    keep = ("dzmp", "qerr_pos", "qerr_comp", "verr_comp", "tau_comp", "phase", "live", "F")
+    np.savez(path, dt=tr.ep.ref.dt, **{k: np.asarray(traj[k])[0] for k in keep})
+
+
+def load_run(run: str | Path):
+    """(cfg, trainer, state) of a finished or partial run folder."""
+    run = Path(run)
+    if not (run / MARKER).exists():
+        raise ConfigError(f"{run}: not an enac-jax run folder")
+    cfg = load(run / "config.yaml")
+    tr = Trainer(cfg)
+    ts, _ = restore_state(run, tr.init_state())
+    if ts is None:
+        raise ConfigError(f"{run}: no readable checkpoint")
+    return cfg, tr, jax.tree_util.tree_map(jnp.asarray, ts)
+
+
+def resume_config_check(run: Path, cfg: Config, force: bool) -> Config:
+    saved = load(run / "config.yaml")
+    changed = [k for k in diff(saved, cfg) if k != "train.updates"]
+    if changed and not force:
+        raise ConfigError(f"{run}: config differs from the run's ({', '.join(changed)}); use --force")
+    return cfg
+
+
+__all__ = ["Trainer", "TrainState", "train", "load_run", "restore_state", "to_dict"]
