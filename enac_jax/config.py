@@ -93,9 +93,10 @@ class ControllerConfig:
     form: Literal["projected", "paper"] = "projected"
     gains: GainsConfig = field(default_factory=GainsConfig)
     torque_limit_scale: float = f(1.0, lo=0.0, lo_open=True)
-    # which soles the projected form treats as rigid contacts: the gait plan's schedule, or the
-    # measured sole forces (> 2 % of the weight)
-    contacts: Literal["reference", "measured", "stance"] = "reference"
+    # which soles the projected form treats as rigid contacts: "stance" (the window's stance sole
+    # only; measured best on MEXONE, see the issue notes), "reference" (the plan's schedule, a
+    # landing sole once loaded) or "measured" (sole forces > 2 % of the weight)
+    contacts: Literal["reference", "measured", "stance"] = "stance"
 
 
 @dataclass(frozen=True)

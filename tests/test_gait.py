@@ -1,0 +1,121 @@
+"""Reference gait: consistency against MuJoCo C kinematics and inverse dynamics."""
+import mujoco
+import numpy as np
+import pytest
+
+from enac_jax import config, gait, robot, zmp
+
+ROOT = config.PACKAGE_ROOT
+
+
+@pytest.fixture(scope="module")
+def setup():
+    cfg = config.load(ROOT / "configs/paper.yaml")
+    m = robot.load_model(ROOT / "models/mexone/scene.xml")
+    spec = robot.robot_spec(m, cfg.model.compensation_joints)
+    ref = gait.build_reference(m, spec, cfg.gait)
+    return cfg, m, spec, ref
+
+
+def test_model_spec(setup):
+    cfg, m, spec, ref = setup
+    assert m.nu == 36 and spec.nu == 36
+    assert abs(spec.mass - 8.36) < 0.05
+    assert (spec.l1, spec.l2, spec.l3) == pytest.approx((0.06, 0.05, 0.06))
+    with pytest.raises(robot.RobotError, match="nope"):
+        robot.robot_spec(m, ["nope"] + list(cfg.model.compensation_joints[1:]))
+
+
+def test_window_is_one_two_phase_step(setup):
+    cfg, m, spec, ref = setup
+    T = cfg.gait.step_length / cfg.gait.speed
+    assert ref.horizon == int(round(T / ref.dt))
+    assert ref.phase[0] == 0 and ref.phase[-1] == 1          # SSP ... strike ... DSP
+    assert np.all(np.diff(ref.phase) >= 0)
+    assert np.linalg.norm(ref.dq0[0, :3]) > 0.3              # starts mid-gait, base moving
+
+
+def test_forward_kinematics_matches_plan(setup):
+    cfg, m, spec, ref = setup
+    d = mujoco.MjData(m)
+    worst_feet = worst_com = worst_tilt = 0.0
+    for i in range(0, ref.horizon, 7):
+        d.qpos[:] = ref.q0[i]
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        for k in range(2):
+            s = spec.sole_sites[k]
+            worst_feet = max(worst_feet, np.abs(d.site_xpos[s] - ref.feet[i, k]).max())
+            worst_tilt = max(worst_tilt, np.abs(d.site_xmat[s].reshape(3, 3) - np.eye(3)).max())
+        worst_com = max(worst_com, np.abs(d.subtree_com[spec.base_body] - ref.com[i]).max())
+    assert worst_feet < 1e-3 and worst_com < 1e-3
+    assert worst_tilt < 1e-4                                  # soles flat
+    stance = 0 if ref.info["stance"] == "right" else 1
+    assert np.abs(ref.feet[:, stance, 2]).max() < 1e-9
+    assert abs(ref.feet[:, 1 - stance, 2].max() - cfg.gait.clearance) < 5e-3
+
+
+def test_joint_ranges_respected(setup):
+    cfg, m, spec, ref = setup
+    for a in range(m.nu):
+        j = m.actuator_trnid[a, 0]
+        q = ref.q0[:, spec.joint_qpos[a]]
+        lo, hi = m.jnt_range[j]
+        assert q.min() >= lo - 1e-9 and q.max() <= hi + 1e-9, spec.joint_names[a]
+
+
+def test_derivatives_are_consistent(setup):
+    cfg, m, spec, ref = setup
+    dt = ref.dt
+    # joints and base position: finite differences of q0 (central, O(dt^2))
+    cols_q = np.r_[0:3, 7:m.nq]
+    cols_v = np.r_[0:3, 6:m.nv]
+    fd = (ref.q0[2:, cols_q] - ref.q0[:-2, cols_q]) / (2 * dt)
+    scale = np.abs(ref.dq0[:, cols_v]).max()
+    assert np.abs(fd - ref.dq0[1:-1, cols_v]).max() < 2e-3 * scale
+    fdd = (ref.dq0[2:] - ref.dq0[:-2]) / (2 * dt)
+    assert np.abs(fdd - ref.ddq0[1:-1]).max() < 2e-2 * np.abs(ref.ddq0).max()
+    # velocity IK: the sole and CoM velocities of dq0 equal the plan's (independent of q0's FD)
+    d = mujoco.MjData(m)
+    jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    for i in range(0, ref.horizon, 11):
+        d.qpos[:] = ref.q0[i]
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_jacSubtreeCom(m, d, jp, spec.base_body)
+        vc = jp @ ref.dq0[i]
+        vplan = (ref.com[min(i + 1, ref.horizon - 1)] - ref.com[max(i - 1, 0)]) / (
+            dt * (min(i + 1, ref.horizon - 1) - max(i - 1, 0)))
+        assert np.abs(vc - vplan).max() < 5e-3
+
+
+def test_multibody_zmp_inside_support_polygon(setup):
+    cfg, m, spec, ref = setup
+    pts = ref.sole_points.reshape(ref.horizon, 8, 2)
+    act = np.repeat(ref.contact, 4, axis=1)
+    margin = np.asarray(zmp.support_polygon_margin(ref.zmp_mb, pts, act))
+    assert margin.min() > 0.0
+    err = np.linalg.norm(ref.zmp_mb - ref.zmp_plan, axis=1)
+    assert err.max() < 0.02                                   # two-stage preview correction
+    # independent check of the ground force the reference needs: Newton's law on the bodies'
+    # CoM accelerations by second differences of their positions (no inverse dynamics involved)
+    d = mujoco.MjData(m)
+    for i in (1, ref.horizon // 2, ref.horizon - 2):
+        x = []
+        for k in (i - 1, i, i + 1):
+            d.qpos[:] = ref.q0[k]
+            mujoco.mj_kinematics(m, d)
+            x.append(d.xipos.copy())
+        acc = (x[2] - 2 * x[1] + x[0]) / ref.dt ** 2
+        f = (m.body_mass[:, None] * (acc + np.array([0, 0, 9.81]))).sum(0)
+        assert abs(f[2] - ref.vertical_force[i]) < 0.03 * ref.vertical_force[i]
+
+
+def test_F0_reproduces_multibody_zmp(setup):
+    cfg, m, spec, ref = setup
+    pts = ref.sole_points.reshape(ref.horizon, 8, 2)
+    F0 = ref.F0.reshape(ref.horizon, 8)
+    cop = (F0[:, :, None] * pts).sum(1) / F0.sum(1)[:, None]
+    assert np.abs(cop - ref.zmp_mb).max() < 1e-6
+    np.testing.assert_allclose(F0.sum(1), ref.vertical_force, rtol=1e-9)
+    assert (F0 >= -1e-12).all()
