@@ -40,6 +40,8 @@ __all__ = [
     "flatten_params",
     "param_count",
     "softplus_inverse",
+    "PAPER_PARAM_COUNT",
+    "expected_param_count",
 ]
 
 SET_NAMES = ("NB", "NS", "ZE", "PS", "PB")
@@ -305,7 +307,14 @@ class FuzzyActor(nn.Module):
       :data:`DEFAULT_SYNERGY`).  12 + 50 = 62.
 
     Parameter validity (ordered centres, positive widths) holds by construction: centres are
-    c_0 = raw_0, c_k = c_{k−1} + softplus(raw_k); widths are softplus of raw values.
+    c_0 = raw_0, c_k = c_{k−1} + softplus(raw_k); widths are softplus of raw values.  Shoulders
+    are fixed by position (NB left, PB right; explicit flags to :func:`triangular`), so a width
+    that underflows in floating point makes an interior set a spike, never a shoulder; if all
+    memberships vanish (gaps between narrowed sets) the output is 0 and gradients stay finite.
+
+    Parameter names (``params["params"]``): ``centre_raw`` (2, 5), ``half_width_raw`` (2, 5)
+    ["full"] or ``width_scale_raw`` (2,) ["paper"], ``consequent`` (25, n_out or 2).  Flat θ:
+    :func:`flatten_params` (``ravel_pytree`` order: alphabetical by name).
 
     Call as ``module.apply(params, x)`` with x of shape (2,) or (..., 2); output (..., n_out).
     """
@@ -401,23 +410,34 @@ class FuzzyActor(nn.Module):
         return jnp.asarray(self.torque_scale, dtype) * out
 
 
-EXPECTED_COUNTS = {"full": 170, "paper": 62}
+PAPER_PARAM_COUNT = 62
+"""The paper's "total number of tuned parameters of the ACTOR" (§3.2)."""
+
+
+def expected_param_count(layout: str = "full", n_out: int = 6, n_synergies: int = 2) -> int:
+    """K of :class:`FuzzyActor`: full 20 + 25·n_out (170), paper 12 + 25·n_synergies (62)."""
+    if layout == "full":
+        return 2 * 5 * 2 + 25 * n_out
+    if layout == "paper":
+        return 2 * (5 + 1) + 25 * n_synergies
+    raise ValueError(f"layout must be 'full' or 'paper', got {layout!r}")
 
 
 def actor_init(key, layout: str = "full", **module_kwargs):
     """Build a :class:`FuzzyActor` and its initial parameters: ``(module, params)``.
 
     The initial ACTOR is "no compensation" (zero consequents) with the partition-of-unity sets of
-    §3.2.  For ``n_out = 6`` the parameter count is asserted: 170 ("full"), 62 ("paper", the
-    paper's count).
+    §3.2.  The parameter count is asserted against :func:`expected_param_count`; with the default
+    6 outputs and 6 × 2 synergy it is 170 ("full") and exactly the paper's 62 ("paper").
+    Parameters are created by ``setup()`` alone (no forward pass is traced or compiled).
     """
     module = FuzzyActor(layout=layout, **module_kwargs)
-    # Create the parameters without running the forward pass (setup() only): no compilation.
     params = module.init(key, method=FuzzyActor._create_params)
-    if module.n_out == 6:
-        n = param_count(params)
-        expected = EXPECTED_COUNTS[layout]
-        assert n == expected, f"FuzzyActor layout {layout!r} has {n} parameters, expected {expected}"
+    n = param_count(params)
+    expected = expected_param_count(layout, module.n_out, len(module.synergy[0]))
+    assert n == expected, f"FuzzyActor layout {layout!r} has {n} parameters, expected {expected}"
+    if layout == "paper" and module.n_out == 6 and len(module.synergy[0]) == 2:
+        assert n == PAPER_PARAM_COUNT
     return module, params
 
 

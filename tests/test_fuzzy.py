@@ -1,5 +1,6 @@
 """Tests of enac_jax.fuzzy against independent float64 numpy references (paper §3.2, §3.3, Table 1)."""
 
+import functools
 import itertools
 
 import jax
@@ -10,6 +11,10 @@ import pytest
 from enac_jax import fuzzy
 
 TOL64 = 1e-12  # float64 vs float64 reference
+
+# jitted entry points (one compilation per shape/dtype instead of one per eager primitive)
+reward = jax.jit(fuzzy.zmp_reinforcement)
+tri = jax.jit(fuzzy.triangular)
 
 
 # ------------------------------------------------------------------------------------------
@@ -148,21 +153,30 @@ def test_triangular_matches_numpy_formula():
     x[400:600] = abc[400:600, 2]
     ref = np.array([tri_ref(*row) for row in zip(x, *abc.T)])
     with jax.enable_x64(True):
-        got = np.asarray(fuzzy.triangular(x, abc[:, 0], abc[:, 1], abc[:, 2]))
+        got = np.asarray(tri(x, abc[:, 0], abc[:, 1], abc[:, 2]))
     np.testing.assert_allclose(got, ref, rtol=0, atol=TOL64)
     assert got.min() >= 0.0 and got.max() <= 1.0
-    got32 = np.asarray(fuzzy.triangular(x.astype(np.float32), *abc.T.astype(np.float32)))
+    got32 = np.asarray(tri(x.astype(np.float32), *abc.T.astype(np.float32)))
     np.testing.assert_allclose(got32, ref, rtol=0, atol=1e-5)
 
 
 def test_triangular_shoulders_and_degenerate():
     x = jnp.linspace(-3.0, 3.0, 61)
-    left = fuzzy.triangular(x, 0.0, 0.0, 1.0)
+    left = tri(x, 0.0, 0.0, 1.0)
     assert np.all(np.asarray(left)[np.asarray(x) <= 0] == 1.0)
-    right = fuzzy.triangular(x, -1.0, 0.0, 0.0)
+    right = tri(x, -1.0, 0.0, 0.0)
     assert np.all(np.asarray(right)[np.asarray(x) >= 0] == 1.0)
-    both = fuzzy.triangular(x, 0.5, 0.5, 0.5)
+    both = tri(x, 0.5, 0.5, 0.5)
     assert np.all(np.asarray(both) == 1.0)
+    # explicit flags: a zero-width side that is not a shoulder is a step (a spike, not a shoulder)
+    spike = np.asarray(tri(x, 0.5, 0.5, 0.5, False, False))
+    np.testing.assert_array_equal(spike, (np.asarray(x) == 0.5).astype(spike.dtype))
+    half = np.asarray(tri(x, 0.0, 0.0, 1.0, False, None))  # zero-width rising edge, no shoulder
+    ref = np.array([0.0 if v < 0 else tri_ref(v, 0.0, 0.0, 1.0) for v in np.asarray(x)])
+    np.testing.assert_allclose(half, ref, atol=1e-6)
+    np.testing.assert_array_equal(
+        np.asarray(tri(x, -1.0, 0.0, 1.0, True, True)), 1.0
+    )  # flags force shoulders
     # gradients of degenerate sets are finite for all arguments
     g = jax.vmap(jax.grad(fuzzy.triangular, argnums=(0, 1, 2, 3)), (0, None, None, None))(
         x, 0.5, 0.5, 0.5
@@ -197,9 +211,9 @@ def test_reward_default_breakpoints_ordered_and_documented():
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_reward_zero_is_excellent_exactly(dtype):
     with jax.enable_x64(dtype == np.float64):
-        r = fuzzy.zmp_reinforcement(np.zeros((), dtype), np.zeros((), dtype))
+        r = reward(np.zeros((), dtype), np.zeros((), dtype))
         assert float(r) == 0.0
-        assert float(fuzzy.zmp_reinforcement(0.0, 0.0, None)) == 0.0
+        assert float(reward(0.0, 0.0, None)) == 0.0
 
 
 def test_reward_minus_one_in_huge_zone():
@@ -210,11 +224,11 @@ def test_reward_minus_one_in_huge_zone():
     dy_h = rng.choice([-1, 1], n) * rng.uniform(P0.y_huge_start, 0.5, n)
     dx_any = rng.uniform(-0.1, 0.1, n)
     for dx, dy in [(dx_h, dy_any), (dx_any, dy_h)]:
-        r = np.asarray(fuzzy.zmp_reinforcement(dx.astype(np.float32), dy.astype(np.float32)))
+        r = np.asarray(reward(dx.astype(np.float32), dy.astype(np.float32)))
         assert np.all(r == -1.0)
     # exactly at huge_start
-    assert float(fuzzy.zmp_reinforcement(P0.x_huge_start, 0.0)) == -1.0
-    assert float(fuzzy.zmp_reinforcement(0.0, -P0.y_huge_start)) == -1.0
+    assert float(reward(P0.x_huge_start, 0.0)) == -1.0
+    assert float(reward(0.0, -P0.y_huge_start)) == -1.0
 
 
 def test_reward_matches_numpy_table1():
@@ -225,12 +239,12 @@ def test_reward_matches_numpy_table1():
     with jax.enable_x64(True):
         for p in [P0, fuzzy.RewardParams(good=-0.3, x_small_end=0.0, y_huge_start=0.03)]:
             ref = np.array([reward_ref(a, b, p) for a, b in zip(dx, dy)])
-            got = np.asarray(fuzzy.zmp_reinforcement(dx, dy, p))
+            got = np.asarray(reward(dx, dy, p))
             np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
         pm = fuzzy.RewardParams(tnorm="min")
         ref = np.array([reward_ref(a, b, pm, "min") for a, b in zip(dx, dy)])
-        np.testing.assert_allclose(np.asarray(fuzzy.zmp_reinforcement(dx, dy, pm)), ref, atol=1e-12)
-    got32 = np.asarray(fuzzy.zmp_reinforcement(dx.astype(np.float32), dy.astype(np.float32)))
+        np.testing.assert_allclose(np.asarray(reward(dx, dy, pm)), ref, atol=1e-12)
+    got32 = np.asarray(reward(dx.astype(np.float32), dy.astype(np.float32)))
     ref = np.array([reward_ref(a, b, P0) for a, b in zip(dx, dy)])
     np.testing.assert_allclose(got32, ref, rtol=0, atol=2e-5)
 
@@ -241,12 +255,12 @@ def test_reward_range_symmetry(tnorm):
     rng = np.random.default_rng(3)
     dx = rng.uniform(-0.08, 0.08, 5000).astype(np.float32)
     dy = rng.uniform(-0.04, 0.04, 5000).astype(np.float32)
-    r = np.asarray(fuzzy.zmp_reinforcement(dx, dy, p))
+    r = np.asarray(reward(dx, dy, p))
     assert r.min() >= -1.0 and r.max() <= 0.0
-    np.testing.assert_array_equal(r, np.asarray(fuzzy.zmp_reinforcement(-dx, dy, p)))
-    np.testing.assert_array_equal(r, np.asarray(fuzzy.zmp_reinforcement(dx, -dy, p)))
-    np.testing.assert_array_equal(r, np.asarray(fuzzy.zmp_reinforcement(-dx, -dy, p)))
-    assert float(fuzzy.zmp_reinforcement(0.0, 0.0, p)) == 0.0
+    np.testing.assert_array_equal(r, np.asarray(reward(-dx, dy, p)))
+    np.testing.assert_array_equal(r, np.asarray(reward(dx, -dy, p)))
+    np.testing.assert_array_equal(r, np.asarray(reward(-dx, -dy, p)))
+    assert float(reward(0.0, 0.0, p)) == 0.0
 
 
 @pytest.mark.parametrize("tnorm", ["product", "min"])
@@ -257,7 +271,7 @@ def test_reward_monotone_and_continuous_on_grid(tnorm):
     ay = np.arange(0.0, 0.03 + h / 2, h)
     with jax.enable_x64(True):
         X, Y = np.meshgrid(ax, ay, indexing="ij")
-        r = np.asarray(fuzzy.zmp_reinforcement(X, Y, p))
+        r = np.asarray(reward(X, Y, p))
     ddx = np.diff(r, axis=0)
     ddy = np.diff(r, axis=1)
     if tnorm == "product":  # the min t-norm + weighted average is not monotone (documented)
@@ -273,9 +287,9 @@ def test_reward_jit_vmap_params_pytree():
     f = jax.jit(fuzzy.zmp_reinforcement)
     dx = jnp.linspace(-0.05, 0.05, 7)
     r1 = f(dx, dx * 0.2, P0)
-    r2 = jax.vmap(lambda a, b: fuzzy.zmp_reinforcement(a, b))(dx, dx * 0.2)
+    r2 = jax.vmap(lambda a, b: reward(a, b))(dx, dx * 0.2)
     np.testing.assert_allclose(np.asarray(r1), np.asarray(r2), atol=1e-7)
-    g = jax.grad(lambda a: fuzzy.zmp_reinforcement(a, 0.004))(0.015)
+    g = jax.grad(lambda a: reward(a, 0.004))(0.015)
     assert np.isfinite(float(g)) and float(g) < 0
 
 
@@ -290,17 +304,21 @@ def test_actor_parameter_counts(layout, count):
     assert theta.shape == (count,)
     # initial ACTOR = no compensation
     x = jnp.array([[0.01, -0.02], [0.3, 0.0]])
-    np.testing.assert_array_equal(np.asarray(module.apply(unravel(theta), x)), 0.0)
+    np.testing.assert_array_equal(np.asarray(jax.jit(module.apply)(unravel(theta), x)), 0.0)
+    assert np.all(np.asarray(params["params"]["consequent"]) == 0.0)
 
 
 @pytest.mark.parametrize("layout", ["full", "paper"])
 def test_initial_sets_partition_of_unity(layout):
     module, params = fuzzy.actor_init(jax.random.PRNGKey(0), layout, input_scale=(1.0, 1.0))
-    a, b, c = module.apply(params, method=module.antecedents)
+    memberships = jax.jit(functools.partial(module.apply, method=module.memberships))
+    a, b, c = jax.jit(functools.partial(module.apply, method=module.antecedents))(params)
     np.testing.assert_allclose(np.asarray(b), np.tile([-1.0, -0.5, 0.0, 0.5, 1.0], (2, 1)), atol=1e-6)
     z = np.linspace(-1.0, 1.0, 401)
     x = np.stack([z, z[::-1]], axis=-1)
-    mu = np.asarray(module.apply(params, x, method=module.memberships))
+    x = np.concatenate([x, [[-5.0, 5.0]]])
+    mu = np.asarray(memberships(params, x))
+    out, mu = mu[-1:], mu[:-1]
     assert mu.shape == (401, 2, 5)
     np.testing.assert_allclose(mu.sum(-1), 1.0, atol=1e-6)
     # compare with the five textbook sets on [-1, 1]
@@ -311,7 +329,6 @@ def test_initial_sets_partition_of_unity(layout):
         ref = np.array([tri_ref(v, lo, ck, hi) for v in z])
         np.testing.assert_allclose(mu[:, 0, k], ref, atol=1e-6)
     # saturation outside the range
-    out = np.asarray(module.apply(params, np.array([[-5.0, 5.0]]), method=module.memberships))
     np.testing.assert_allclose(out[0, 0], [1, 0, 0, 0, 0], atol=0)
     np.testing.assert_allclose(out[0, 1], [0, 0, 0, 0, 1], atol=0)
 
@@ -347,7 +364,8 @@ def test_actor_matches_numpy_five_layers(layout):
 
 
 def test_actor_batch_shapes_and_jit():
-    module, params = fuzzy.actor_init(jax.random.PRNGKey(0), consequent_init_scale=0.1)
+    module, params = fuzzy.actor_init(jax.random.PRNGKey(0))
+    params = random_params(params, np.random.default_rng(10))
     x = jnp.zeros((3, 4, 2))
     assert jax.eval_shape(module.apply, params, x).shape == (3, 4, 6)
     theta, unravel = fuzzy.flatten_params(params)
@@ -363,7 +381,8 @@ def test_paper_layout_uses_synergy_matrix():
     syn = np.asarray(fuzzy.DEFAULT_SYNERGY)
     assert syn.shape == (6, 2)
     np.testing.assert_allclose(syn.T @ syn, np.eye(2), atol=1e-12)  # orthonormal columns
-    module, params = fuzzy.actor_init(jax.random.PRNGKey(0), "paper", consequent_init_scale=1.0)
+    module, params = fuzzy.actor_init(jax.random.PRNGKey(0), "paper")
+    params = random_params(params, np.random.default_rng(11))
     out = np.asarray(module.apply(params, jnp.array([[0.004, -0.01], [0.02, 0.0]])))
     # every output lies in the span of the synergy columns
     resid = out - out @ syn @ syn.T
@@ -375,7 +394,8 @@ def test_antecedents_valid_for_any_raw_parameters(layout):
     module, params = fuzzy.actor_init(jax.random.PRNGKey(0), layout)
     rng = np.random.default_rng(6)
     p = random_params(params, rng, scale_c=5.0, scale_w=5.0)
-    a, b, c = (np.asarray(v) for v in module.apply(p, method=module.antecedents))
+    antecedents = jax.jit(functools.partial(module.apply, method=module.antecedents))
+    a, b, c = (np.asarray(v) for v in antecedents(p))
     assert np.all(np.diff(b, axis=1) > 0)  # ordered centres
     assert np.all(a <= b) and np.all(b <= c)  # valid triangles
     assert np.all(a[:, 0] == b[:, 0]) and np.all(c[:, -1] == b[:, -1])  # shoulders
@@ -385,9 +405,8 @@ def test_antecedents_valid_for_any_raw_parameters(layout):
 @pytest.mark.parametrize("layout", ["full", "paper"])
 def test_actor_gradients_finite_everywhere(layout):
     scale = (50.0, 50.0)
-    module, params = fuzzy.actor_init(
-        jax.random.PRNGKey(0), layout, input_scale=scale, consequent_init_scale=0.5
-    )
+    module, params = fuzzy.actor_init(jax.random.PRNGKey(0), layout, input_scale=scale)
+    params = random_params(params, np.random.default_rng(12), scale_c=0.0, scale_w=0.0)
     theta, unravel = fuzzy.flatten_params(params)
     centres = np.array([-1.0, -0.5, 0.0, 0.5, 1.0]) / scale[0]
     pts = list(itertools.product(centres, centres))  # exactly at set centres (and feet)
@@ -397,15 +416,16 @@ def test_actor_gradients_finite_everywhere(layout):
     def f(th, xx):
         return jnp.sum(module.apply(unravel(th), xx) ** 2)
 
-    gth, gx = jax.jit(jax.vmap(jax.grad(f, argnums=(0, 1)), (None, 0)))(theta, x)
+    value_and_grads = jax.jit(jax.vmap(jax.value_and_grad(f, argnums=(0, 1)), (None, 0)))
+    val, (gth, gx) = value_and_grads(theta, x)
     assert np.all(np.isfinite(np.asarray(gth))) and np.all(np.isfinite(np.asarray(gx)))
-    # degenerate, gappy sets (tiny widths): output 0 in the gaps, gradients still finite
-    if layout == "full":
-        p = jax.tree_util.tree_map(lambda v: v, params)
-        p["params"]["half_width_raw"] = jnp.full((2, 5), -30.0)
-        th2, unr2 = fuzzy.flatten_params(p)
-        xg = jnp.array([[0.25 / 50, 0.25 / 50], [0.0, 0.0]])
-        out, g2 = jax.jit(
-            jax.vmap(jax.value_and_grad(lambda th, xx: jnp.sum(module.apply(unr2(th), xx))), (None, 0))
-        )(th2, xg)
-        assert np.all(np.isfinite(np.asarray(out))) and np.all(np.isfinite(np.asarray(g2)))
+    # degenerate, gappy sets (tiny widths / overlap scale): all memberships vanish between the
+    # centres, the output is 0 there and values and gradients stay finite
+    p = jax.tree_util.tree_map(lambda v: v, params)
+    name = "half_width_raw" if layout == "full" else "width_scale_raw"
+    p["params"][name] = jnp.full_like(p["params"][name], -30.0)
+    th2, _ = fuzzy.flatten_params(p)
+    val2, (g2, gx2) = value_and_grads(th2, x)
+    for v in (val2, g2, gx2):
+        assert np.all(np.isfinite(np.asarray(v)))
+    assert float(val2[-1]) == 0.0  # the midpoint (0.25, 0) lies in a gap

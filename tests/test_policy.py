@@ -47,12 +47,10 @@ def test_log_prob_matches_numpy():
 
 
 def _actor(layout, dtype=jnp.float64):
-    module, params = fuzzy.actor_init(
-        jax.random.PRNGKey(3), layout, param_dtype=dtype, consequent_init_scale=0.7
-    )
+    module, params = fuzzy.actor_init(jax.random.PRNGKey(3), layout, param_dtype=dtype)
     theta, unravel = fuzzy.flatten_params(params)
     rng = np.random.default_rng(7)
-    theta = np.asarray(theta) + 0.2 * rng.normal(size=theta.shape)
+    theta = np.asarray(theta) + 0.5 * rng.normal(size=theta.shape)
     return fuzzy.make_apply_fn(module, unravel), theta
 
 
