@@ -236,7 +236,7 @@ def _structure(body_parent, jnt_type, jnt_body, jnt_qposadr, jnt_dofadr, dof_bod
                 break
             a = body_parent[a]
             depth[b] += 1
-    dof_body_arr = np.asarray(dof_body, dtype=np.int64).reshape(nv)
+    dof_body_arr = np.asarray(dof_body, dtype=np.int32).reshape(nv)
     # body_dof[b, j]: dof j moves body b
     body_dof = anc[:, dof_body_arr]
     # m_mask[k, j]: dof k's body is an ancestor-or-self of dof j's body
@@ -248,9 +248,9 @@ def _structure(body_parent, jnt_type, jnt_body, jnt_qposadr, jnt_dofadr, dof_bod
     zero_rate = np.zeros(nv, dtype=bool)  # free-joint translations: dS/dt = 0
     # per-dof motion-axis recipe: kind 0 free translation along world axis k,
     # 1 rotation about the body's local axis k (ball/free), 2 hinge, 3 slide
-    dof_kind = np.zeros(nv, dtype=np.int64)
-    dof_k = np.zeros(nv, dtype=np.int64)
-    dof_jnt = np.zeros(nv, dtype=np.int64)
+    dof_kind = np.zeros(nv, dtype=np.int32)
+    dof_k = np.zeros(nv, dtype=np.int32)
+    dof_jnt = np.zeros(nv, dtype=np.int32)
     for j, t in enumerate(jnt_type):
         a = jnt_dofadr[j]
         n = _JNT_NV[t]
@@ -298,8 +298,8 @@ def _structure(body_parent, jnt_type, jnt_body, jnt_qposadr, jnt_dofadr, dof_bod
     plan_jid = np.full((D, S, W), njnt, np.int32)  # padding: a zero joint row
     plan_type = np.full((D, S, W), -1, np.int32)
     plan_qadr = np.full((D, S, W), nq, np.int32)
-    body_row = np.zeros(nbody, np.int64)  # row in (1 + D) * W stacked body outputs
-    jnt_row = np.zeros(njnt, np.int64)  # row in D * (S + 1) * W stacked joint outputs
+    body_row = np.zeros(nbody, np.int32)  # row in (1 + D) * W stacked body outputs
+    jnt_row = np.zeros(njnt, np.int32)  # row in D * (S + 1) * W stacked joint outputs
     prev_row = {0: 0}
     for L, bodies in enumerate(levels):
         row = {}
@@ -565,7 +565,7 @@ def _kinematics(rb: RigidBodyModel, qpos, p):
     # rotation about an axis w through `anchor`, S = (0, e) for a translation.
     rows = st["jnt_row"][st["dof_jnt"]]
     kind, k = st["dof_kind"], st["dof_k"]
-    db = np.asarray(rb.dof_body, dtype=np.int64)
+    db = np.asarray(rb.dof_body, dtype=np.int32)
     jaxis = axis_all[rows]  # (nv, 3) hinge/slide world axis
     janchor = anchor_all[rows]  # (nv, 3) joint anchor
     body_axis = xmat[db, :, k]  # (nv, 3): local axis k of the (final) body frame
@@ -626,7 +626,7 @@ def mass_matrix(rb: RigidBodyModel, qpos):
     sub = jnp.asarray(st["subtree"], dtype)
     mc, hc = sub @ m, sub @ h
     Jc = (sub @ J.reshape(-1, 9)).reshape(-1, 3, 3)
-    db = np.asarray(rb.dof_body, dtype=np.int64)
+    db = np.asarray(rb.dof_body, dtype=np.int32)
     F = _inert_mul(mc[db], hc[db], Jc[db], S)  # (nv, 6): I^c_{body(j)} S_j
     A = S @ F.T  # A[k, j] = S_k . F_j
     mask = jnp.asarray(st["m_mask"])
@@ -660,7 +660,7 @@ def _rnea(rb: RigidBodyModel, qpos, qvel, qacc):
 
     f = _inert_mul(m, h, J, acc) + _cross_force(vel, _inert_mul(m, h, J, vel))
     F = jnp.asarray(st["subtree"], dtype) @ f  # subtree force sums
-    db = np.asarray(rb.dof_body, dtype=np.int64)
+    db = np.asarray(rb.dof_body, dtype=np.int32)
     tau = jnp.sum(S * F[db], axis=-1)
     return tau, p
 
