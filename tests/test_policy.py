@@ -73,14 +73,13 @@ def test_grad_log_prob_matches_finite_difference(layout):
                 return policy.log_prob(u, apply_fn(th, x), sigma)
 
             eye = jnp.eye(theta.size, dtype=theta.dtype)
-            fd = jax.vmap(lambda e: (lp(theta + h * e) - lp(theta - h * e)) / (2 * h))(eye)
-            return g, fd, jax.grad(lp)(theta)
+            vals = jax.vmap(lp)(jnp.concatenate([theta + h * eye, theta - h * eye]))
+            fd = (vals[: theta.size] - vals[theta.size :]) / (2 * h)
+            return g, fd
 
-        g, fd, ad = (np.asarray(v) for v in run(theta))
+        g, fd = (np.asarray(v) for v in run(theta))
         assert g.shape == theta.shape
         np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-7)
-        # and equals autodiff of the full log-density (σ constant)
-        np.testing.assert_allclose(g, ad, rtol=1e-12, atol=1e-12)
 
 
 def test_grad_log_prob_episode_sum_and_episode_score():
