@@ -43,8 +43,17 @@ frame the joint hangs from (the three rotational dofs of a ball/free joint
 share the velocity before that joint; the free joint's translations have zero
 rate).
 
+Implementation: forward kinematics is one :func:`jax.lax.scan` over the depth
+of the tree (all bodies of one depth at once, their k-th joints together), and
+the CRBA/RNEA sums over subtrees and paths are products with static 0/1
+ancestor masks, so the traced graph (and XLA compile time) does not grow with
+the number of bodies. MuJoCo takes a ball (or free) joint's rotation axes from
+the body's final frame; it forbids any rotation after a ball joint in the same
+body, so that is also the frame right after the ball rotation.
+
 All functions are pure, take the (static-structure) model as their first
-argument and work under :func:`jax.jit` and :func:`jax.vmap`. Array leaves of
+argument and work under :func:`jax.jit` and :func:`jax.vmap` (over states, and
+over models sharing one structure, e.g. a batch of :func:`perturbed` models). Array leaves of
 :class:`RigidBodyModel` are stored as numpy float64 and cast to the dtype of
 ``qpos`` inside every function, so the same model serves float32 and float64
 (``with jax.enable_x64(True):``) computations.
@@ -147,14 +156,7 @@ class RigidBodyModel:
         gravity = f64(m.opt.gravity)
         if int(m.opt.disableflags) & int(_mj_disable_gravity()):
             gravity[:] = 0.0
-        names = []
-        for i in range(nbody):
-            try:
-                import mujoco
-
-                names.append(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i) or "")
-            except Exception:  # pragma: no cover - names are a convenience only
-                names.append("")
+        names = [m.body(i).name for i in range(nbody)]
         return cls(
             body_pos=f64(m.body_pos).reshape(nbody, 3),
             body_quat=f64(m.body_quat).reshape(nbody, 4),
@@ -220,9 +222,9 @@ def _structure(body_parent, jnt_type, jnt_body, jnt_qposadr, jnt_dofadr, dof_bod
 
     Holds 0/1 ancestor masks used to vectorise the CRBA/RNEA sums, and a
     level-by-level forward-kinematics plan (bodies of equal depth are
-    processed together, their k-th joints together), so that the traced graph
-    grows with the depth of the tree and the number of joints per body, not
-    with the number of bodies.
+    processed together, their k-th joints together, as one lax.scan step per
+    depth), so that the traced graph grows with the number of joints per body
+    only, not with the number of bodies or the depth.
     """
     nbody, nv, njnt = len(body_parent), len(dof_body), len(jnt_type)
     # anc[b, a]: a is an ancestor of b or b itself (world included)
@@ -414,6 +416,11 @@ def _quat_mat_tensor():
 
 _QMUL = _quat_mul_tensor()
 _QMAT = _quat_mat_tensor()
+
+
+def _dot(a, b):
+    """Matrix product at full float precision (no TF32/bf16 passes on GPU)."""
+    return jnp.matmul(a, b, precision=lax.Precision.HIGHEST)
 
 
 def _mv(R, v):
@@ -624,11 +631,11 @@ def mass_matrix(rb: RigidBodyModel, qpos):
     xpos, xmat, S = _kinematics(rb, qpos, p)
     m, h, J = _body_inertias(xpos, xmat, p)
     sub = jnp.asarray(st["subtree"], dtype)
-    mc, hc = sub @ m, sub @ h
-    Jc = (sub @ J.reshape(-1, 9)).reshape(-1, 3, 3)
+    mc, hc = _dot(sub, m), _dot(sub, h)
+    Jc = _dot(sub, J.reshape(-1, 9)).reshape(-1, 3, 3)
     db = np.asarray(rb.dof_body, dtype=np.int32)
     F = _inert_mul(mc[db], hc[db], Jc[db], S)  # (nv, 6): I^c_{body(j)} S_j
-    A = S @ F.T  # A[k, j] = S_k . F_j
+    A = _dot(S, F.T)  # A[k, j] = S_k . F_j
     mask = jnp.asarray(st["m_mask"])
     zero = jnp.zeros_like(A)
     H = jnp.where(mask, A, jnp.where(mask.T, A.T, zero))
@@ -651,15 +658,15 @@ def _rnea(rb: RigidBodyModel, qpos, qvel, qacc):
 
     Sv = S * qvel[:, None]  # (nv, 6) per-dof velocity contribution
     body_dof = jnp.asarray(st["body_dof"], dtype)  # (nbody, nv)
-    vel = body_dof @ Sv  # (nbody, 6) body spatial velocities
-    v_before = jnp.asarray(st["before"], dtype) @ Sv  # (nv, 6)
+    vel = _dot(body_dof, Sv)  # (nbody, 6) body spatial velocities
+    v_before = _dot(jnp.asarray(st["before"], dtype), Sv)  # (nv, 6)
     dS_qv = _cross_motion(v_before, Sv)  # (dS_j/dt) qvel_j
     acc_terms = dS_qv if qacc is None else dS_qv + S * jnp.asarray(qacc, dtype)[:, None]
     a0 = jnp.concatenate([jnp.zeros(3, dtype), -p["gravity"]])
-    acc = a0[None, :] + body_dof @ acc_terms  # (nbody, 6)
+    acc = a0[None, :] + _dot(body_dof, acc_terms)  # (nbody, 6)
 
     f = _inert_mul(m, h, J, acc) + _cross_force(vel, _inert_mul(m, h, J, vel))
-    F = jnp.asarray(st["subtree"], dtype) @ f  # subtree force sums
+    F = _dot(jnp.asarray(st["subtree"], dtype), f)  # subtree force sums
     db = np.asarray(rb.dof_body, dtype=np.int32)
     tau = jnp.sum(S * F[db], axis=-1)
     return tau, p

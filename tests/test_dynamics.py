@@ -7,6 +7,7 @@ nothing is hard-coded.
 from __future__ import annotations
 
 import functools
+import os
 from pathlib import Path
 
 import jax
@@ -228,19 +229,31 @@ def test_gravity_disabled_flag():
 # ---------------------------------------------------------- float32 vs MJX
 
 
-# MJX compiles slowly on CPU (~10 s for the humanoid), so MJX is run on one
-# model: the humanoid (free base + 36 hinges) when it exists, else the tree with
-# free, ball, slide and hinge joints. The float64 test above covers every model
-# against MuJoCo C, and test_float32_dynamics_dtype float32 against MuJoCo C.
-MJX_PATH = str(MEXONE) if MEXONE.exists() else str(MODELS_DIR / "floating_ball.xml")
+# MJX compiles slowly on CPU (~6 s for floating_ball, ~13 s of CPU for the
+# humanoid), so by default MJX runs on the tree with free, ball, slide and hinge
+# joints only; set ENAC_JAX_SLOW_TESTS=1 to add the humanoid. The float64 test
+# above covers every model (humanoid included) against MuJoCo C, and
+# test_float32_vs_mujoco the humanoid in float32 against MuJoCo C.
+SLOW = bool(os.environ.get("ENAC_JAX_SLOW_TESTS"))
+MJX_PARAMS = [
+    MODEL_PARAMS[TEST_MODELS.index("floating_ball.xml")],
+    pytest.param(
+        str(MEXONE),
+        id="mexone",
+        marks=pytest.mark.skipif(
+            not (SLOW and MEXONE.exists()), reason="slow (ENAC_JAX_SLOW_TESTS=1) or no mexone.xml"
+        ),
+    ),
+]
 
 
-def test_float32_mass_matrix_vs_mjx():
+@pytest.mark.parametrize("path", MJX_PARAMS)
+def test_float32_mass_matrix_vs_mjx(path):
     """Our float32 M against ``mjx.full_m(mjx.forward(...))`` in float32:
     relative Frobenius error below RTOL32_MJX = 1e-5."""
     from mujoco import mjx
 
-    m, rb = load(MJX_PATH)
+    m, rb = load(path)
     mx = mjx.put_model(m, impl="jax")
     dx0 = mjx.make_data(mx)
 
@@ -261,16 +274,19 @@ def test_float32_mass_matrix_vs_mjx():
         assert rel_err(M_ours, ref["M"]) < RTOL32_MJX
 
 
-def test_float32_dynamics_dtype():
-    m, rb = load(str(MODELS_DIR / "floating_ball.xml"))
+@pytest.mark.parametrize("path", MJX_PARAMS[:1] + MODEL_PARAMS[-1:])
+def test_float32_vs_mujoco(path):
+    """float32 in, float32 out, within 1e-5 (relative) of MuJoCo C float64."""
+    m, rb = load(path)
     qpos, qvel, qacc = random_state(m, 4)
     ref = mujoco_reference(m, qpos, qvel, qacc)
     q, v, a = (jnp.asarray(x, jnp.float32) for x in (qpos, qvel, qacc))
-    out = evaluate(rb, qpos, qvel, qacc, dtype=jnp.float32)
+    out = evaluate(rb, qpos, qvel, qacc, ref["point_local"], dtype=jnp.float32)
     tau, bias = out["inverse"], out["bias"]
     assert tau.dtype == jnp.float32 and bias.dtype == jnp.float32
-    assert rel_err(tau, ref["inverse"]) < 1e-5
-    assert rel_err(bias, ref["bias"]) < 1e-5
+    for k in ("M", "bias", "inverse", "jac", "xpos"):
+        assert out[k].dtype == jnp.float32
+        assert rel_err(out[k], ref[k]) < 1e-5, k
     # astype gives the same numbers with jnp leaves
     rb32 = rb.astype(jnp.float32)
     assert rb32.body_mass.dtype == jnp.float32
