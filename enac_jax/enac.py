@@ -415,7 +415,11 @@ def enac_update(
        gate_angle(w, w_ref)`` where ``w_ref`` is the estimate of the previous call (τ = 1
        evaluation); the gate is open iff angle ≤ ``gate_eps``.  ``w_ref`` starts as zeros, whose
        angle is π/2, so with ε < π/2 the first call never steps; ``gate_eps ≥ π`` (the default)
-       steps on every call.
+       steps on every call.  Note: while the gate is closed and statistics accumulate, successive
+       estimates share most of their data, so their angle shrinks roughly like 1/n; in
+       sequential mode the gate therefore tests the *stability* of the running estimate (it
+       opens after some tens of episodes), whereas in batched mode with ``forgetting = 0``
+       consecutive estimates come from independent batches.
     3. Actor update if the gate is open and everything is finite: θ ← θ + α w through
        ``optimizer`` (fed ``−w`` and the extra argument ``fisher = A'[:K,:K]/n'``, see
        :func:`make_optimizer`), then the statistics are reset (``post_step_decay`` = 0, default)
@@ -441,7 +445,8 @@ def enac_update(
 
     w_safe = jnp.where(finite, w, 0.0)
     fisher = jnp.where(finite, fisher_from_stats(new_stats), 0.0).astype(theta.dtype)
-    updates, cand_opt_state = optimizer.update(-w_safe, opt_state, theta, fisher=fisher)
+    opt = optax.with_extra_args_support(optimizer)  # plain transformations ignore `fisher`
+    updates, cand_opt_state = opt.update(-w_safe, opt_state, theta, fisher=fisher)
     cand_theta = optax.apply_updates(theta, updates)
     stepped = open_ & _all_finite(cand_theta) & _all_finite(cand_opt_state)
 

@@ -135,6 +135,11 @@ class RewardParams:
     * y: half-width 0.040 m → huge_start = 0.020 m; medium_peak = 0.010 m; small_end = 0.005 m
       (the same fractions of the half-size as in x, hence tighter).
 
+    Against the contact polygon of ``models/mexone`` (sole sensors at x ∈ [−0.05, +0.06],
+    y ∈ [−0.03, +0.03] about the sole centre) HUGE starts at 80 % (x, heel side) and 67 % (y)
+    of the way to the edge, i.e. while the ZMP is still inside with a margin, which is where a
+    "near fall" signal is useful; ``configs``/``config.py`` may override these numbers.
+
     Output singletons (Fig. 4, "reinforcement"): EXCELLENT = 0, GOOD = −0.5, BAD = −1.
     Monotonicity of r in |Δx|, |Δy| requires BAD ≤ GOOD ≤ EXCELLENT.
 
@@ -160,9 +165,10 @@ class RewardParams:
 def reward_memberships(d, small_end, medium_peak, huge_start):
     """(μ_SMALL, μ_MEDIUM, μ_HUGE) of |d| (Fig. 4); each with the broadcast shape of the inputs."""
     d = jnp.abs(jnp.asarray(d))
-    small = triangular(d, small_end, small_end, medium_peak)  # left shoulder up to small_end
-    medium = triangular(d, small_end, medium_peak, huge_start)
-    huge = triangular(d, medium_peak, huge_start, huge_start)  # right shoulder from huge_start
+    # explicit shoulder flags: coincident breakpoints give crisp steps, never an all-1 set
+    small = triangular(d, small_end, small_end, medium_peak, True, False)  # left shoulder
+    medium = triangular(d, small_end, medium_peak, huge_start, False, False)
+    huge = triangular(d, medium_peak, huge_start, huge_start, False, True)  # right shoulder
     return small, medium, huge
 
 

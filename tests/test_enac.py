@@ -270,6 +270,9 @@ def test_optimizer_modes_step_sizes():
     opt = enac.make_optimizer("fixed", alpha=10.0, max_norm=0.1)
     upd, _ = opt.update(-w, opt.init(theta), theta)
     assert np.linalg.norm(np.asarray(upd)) == pytest.approx(0.1, rel=1e-5)
+    opt = enac.make_optimizer("fixed", alpha=10.0, max_norm=0.0)  # max_norm ≤ 0: no clipping
+    upd, _ = opt.update(-w, opt.init(theta), theta)
+    np.testing.assert_allclose(np.asarray(upd), 10.0 * np.asarray(w), rtol=1e-6)
     with pytest.raises(ValueError, match="mode"):
         enac.make_optimizer("adam")
     with pytest.raises(ValueError, match="eps_kl"):

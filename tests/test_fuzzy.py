@@ -247,6 +247,14 @@ def test_reward_matches_numpy_table1():
     np.testing.assert_allclose(got32, ref, rtol=0, atol=2e-5)
 
 
+def test_reward_degenerate_breakpoints_are_crisp():
+    # coincident breakpoints: crisp sets, still a valid reward (no set silently ≡ 1)
+    p = fuzzy.RewardParams(x_small_end=0.02, x_medium_peak=0.02, x_huge_start=0.02)
+    d = np.array([0.0, 0.01, 0.019, 0.021, 0.05], np.float32)
+    r = np.asarray(reward(d, np.zeros_like(d), p))
+    np.testing.assert_array_equal(r, [0.0, 0.0, 0.0, -1.0, -1.0])
+
+
 @pytest.mark.parametrize("tnorm", ["product", "min"])
 def test_reward_range_symmetry(tnorm):
     p = fuzzy.RewardParams(tnorm=tnorm)
