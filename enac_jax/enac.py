@@ -257,23 +257,35 @@ _SCHEDULES: Mapping[str, Callable[..., optax.Schedule]] = {
 }
 
 
+_SCHEDULE_ALIASES = {"exponential": "exponential_decay", "cosine": "cosine_decay"}
+
+
 def make_schedule(spec, alpha=None) -> optax.Schedule:
     """An optax schedule of the step size α_e from a small dict spec (or a callable, returned as is).
 
     ``{"type": "exponential_decay", "transition_steps": 50, "decay_rate": 0.5}`` →
-    ``optax.exponential_decay(init_value=alpha, ...)``.  Types: constant, exponential_decay,
-    linear (= linear_schedule), cosine_decay, polynomial, piecewise_constant; the remaining keys are
-    that optax function's keyword arguments.  ``init_value`` (or ``value`` for constant) defaults
-    to ``alpha``.  The schedule counts actor *steps taken* (closed gates do not advance it).
+    ``optax.exponential_decay(init_value=alpha, ...)``.  Types: constant, exponential_decay
+    (alias exponential), linear (= linear_schedule), cosine_decay (alias cosine), polynomial,
+    piecewise_constant; the remaining keys are that optax function's keyword arguments.
+    ``init_value`` (or ``value`` for constant) defaults to ``alpha``.  ``kind`` is accepted for
+    ``type``; for exponential decay ``decay`` is accepted for ``decay_rate`` and
+    ``transition_steps`` defaults to 1 (α_e = α · decay^e).  The schedule counts actor *steps
+    taken* (closed gates do not advance it).
     """
     if callable(spec):
         return spec
-    if not isinstance(spec, Mapping) or "type" not in spec:
+    if not isinstance(spec, Mapping) or not ("type" in spec or "kind" in spec):
         raise ValueError(f"schedule must be a callable or a dict with a 'type' key, got {spec!r}")
-    kind = spec["type"]
+    kwargs = dict(spec)
+    kind = kwargs.pop("type", None) or kwargs.pop("kind")
+    kwargs.pop("kind", None)
+    kind = _SCHEDULE_ALIASES.get(kind, kind)
     if kind not in _SCHEDULES:
         raise ValueError(f"schedule.type must be one of {sorted(_SCHEDULES)}, got {kind!r}")
-    kwargs = {k: v for k, v in spec.items() if k != "type"}
+    if kind == "exponential_decay":
+        if "decay" in kwargs:
+            kwargs["decay_rate"] = kwargs.pop("decay")
+        kwargs.setdefault("transition_steps", 1)
     kwargs.setdefault("value" if kind == "constant" else "init_value", alpha)
     return _SCHEDULES[kind](**kwargs)
 

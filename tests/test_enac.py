@@ -266,6 +266,8 @@ def test_optimizer_modes_step_sizes():
         upd, st = opt.update(-w, st, theta)
         sizes.append(float(np.asarray(optax.apply_updates(theta, upd))[0] / wn[0]))
     np.testing.assert_allclose(sizes, [1.0, 0.5, 0.25], rtol=1e-6)
+    sched = enac.make_schedule({"kind": "exponential", "decay": 0.98}, alpha=0.1)  # short form
+    np.testing.assert_allclose([float(sched(i)) for i in (0, 1, 5)], 0.1 * 0.98 ** np.array([0, 1, 5]), rtol=1e-6)
     # clipping of ‖Δθ‖
     opt = enac.make_optimizer("fixed", alpha=10.0, max_norm=0.1)
     upd, _ = opt.update(-w, opt.init(theta), theta)
