@@ -90,13 +90,15 @@ class GainsConfig:
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    form: Literal["projected", "paper"] = "projected"
+    form: Literal["projected", "paper", "hybrid"] = "hybrid"
     gains: GainsConfig = field(default_factory=GainsConfig)
     torque_limit_scale: float = f(1.0, lo=0.0, lo_open=True)
     # which soles the projected form treats as rigid contacts: "stance" (the window's stance sole
     # only; measured best on MEXONE, see the issue notes), "reference" (the plan's schedule, a
     # landing sole once loaded) or "measured" (sole forces > 2 % of the weight)
-    contacts: Literal["reference", "measured", "stance"] = "stance"
+    contacts: Literal["reference", "measured", "stance", "blend"] = "stance"
+    blend_gain: float = f(3.0, lo=0.0)          # "blend": weight = gain × planned load share
+    contact_eps: float = f(1e-9, lo=0.0)        # regularisation of the contact projector
 
 
 @dataclass(frozen=True)
@@ -137,19 +139,22 @@ class ActorConfig:
 @dataclass(frozen=True)
 class RewardConfig:
     # Fig. 4 breakpoints [m]; see fuzzy.RewardParams for the rationale of the defaults.
-    x_small: float = f(0.010, lo=0.0, lo_open=True)
-    x_medium: float = f(0.020, lo=0.0, lo_open=True)
-    x_huge: float = f(0.040, lo=0.0, lo_open=True)
-    y_small: float = f(0.008, lo=0.0, lo_open=True)
-    y_medium: float = f(0.016, lo=0.0, lo_open=True)
-    y_huge: float = f(0.030, lo=0.0, lo_open=True)
+    # Scaled to the errors CTC alone leaves on MEXONE (RMS ≈ 55 mm x, 24 mm y with the default
+    # mismatch): with HUGE at the sole's half-length most steps would score BAD and the return
+    # would carry no gradient.
+    x_small: float = f(0.015, lo=0.0, lo_open=True)
+    x_medium: float = f(0.040, lo=0.0, lo_open=True)
+    x_huge: float = f(0.100, lo=0.0, lo_open=True)
+    y_small: float = f(0.010, lo=0.0, lo_open=True)
+    y_medium: float = f(0.025, lo=0.0, lo_open=True)
+    y_huge: float = f(0.060, lo=0.0, lo_open=True)
     good: float = f(-0.5, lo=-1.0, hi=0.0)
 
 
 @dataclass(frozen=True)
 class PolicyConfig:
-    sigma_scale: float = f(0.5, lo=0.0)            # N·m, eq. (4) scale
-    sigma_min: float = f(0.05, lo=0.0, lo_open=True)
+    sigma_scale: float = f(2.0, lo=0.0)            # N·m, eq. (4) scale
+    sigma_min: float = f(0.1, lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -264,9 +269,15 @@ def _build(cls, data: dict, prefix: str):
 
 def _parse_scalar(text: str):
     try:
-        return yaml.safe_load(text)
+        v = yaml.safe_load(text)
     except yaml.YAMLError:
         return text
+    if isinstance(v, str):  # YAML 1.1 reads "1e-3" as a string; a number is meant
+        try:
+            return float(v)
+        except ValueError:
+            pass
+    return v
 
 
 def apply_overrides(data: dict, overrides: list[str]) -> dict:

@@ -128,24 +128,31 @@ def contact_jacobian(spec: RobotSpec, mx, d, in_contact):
 
 
 def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0, in_contact,
-                    form: str = "projected", ridge: float = 1e-6):
+                    form: str = "projected", ridge: float = 1e-6, contact_eps: float = 1e-9,
+                    double_support=False):
     """P1 (nu,) in actuator order, before the torque limits. ``d``: fresh kinematics."""
     a = desired_acceleration(spec, gains, d.qpos, d.qvel, q0, dq0, ddq0)
     b, _ = estimated_rne(mx_hat, d, a)
     dof = jnp.asarray(spec.joint_dof)
+    paper = (b - d.qfrc_constraint)[dof]
     if form == "paper":
-        return (b - d.qfrc_constraint)[dof]
-    if form != "projected":
-        raise ValueError(f"controller.form: {form!r} is not one of projected, paper")
+        return paper
+    if form not in ("projected", "hybrid"):
+        raise ValueError(f"controller.form: {form!r} is not one of projected, paper, hybrid")
+    # in_contact: a weight in [0, 1] per sole; rows are scaled by it and the projector is
+    # regularised, P = I − Jcᵀ(JcJcᵀ + εI)⁻¹Jc, so a sole fades in continuously (ε = 1e-9: exact)
     Jc = contact_jacobian(spec, mx, d, in_contact)
     nv = b.shape[0]
-    JJt = Jc @ Jc.T + 1e-9 * jnp.eye(Jc.shape[0], dtype=b.dtype) + jnp.diag(
-        1.0 - jnp.repeat(in_contact, 6).astype(b.dtype))
+    JJt = Jc @ Jc.T + contact_eps * jnp.eye(Jc.shape[0], dtype=b.dtype) + jnp.diag(
+        (jnp.repeat(in_contact, 6) <= 0).astype(b.dtype))
     P = jnp.eye(nv, dtype=b.dtype) - Jc.T @ jnp.linalg.solve(JJt, Jc)
     PS = P[:, dof]                                   # P Sᵀ  (nv, nu)
     A = PS.T @ PS                                    # S P Sᵀ  (P symmetric idempotent)
     A = A + ridge * (jnp.trace(A) / A.shape[0]) * jnp.eye(A.shape[0], dtype=b.dtype)
-    return jnp.linalg.solve(A, PS.T @ b)
+    projected = jnp.linalg.solve(A, PS.T @ b)
+    if form == "hybrid":  # projected in single support, eq. (3) with measured F in double support
+        return jnp.where(double_support, paper, projected)
+    return projected
 
 
 def apply_limits(spec: RobotSpec, tau, scale=1.0):

@@ -169,13 +169,20 @@ class Episode:
             # the window always counts (a landing foot is not treated as rigid before it lands)
             stance = jnp.arange(2) == self.stance
             in_contact = ((self._contact[k] > 0) & (loaded | stance)).astype(jnp.float32)
+        elif self.cfg.controller.contacts == "blend":
+            # the landing sole fades in with its planned share of the load (F0)
+            share = jnp.sum(self._F0[k].reshape(2, 4), axis=1) / self._weight
+            stance = jnp.arange(2) == self.stance
+            in_contact = jnp.where(stance, 1.0, jnp.clip(self.cfg.controller.blend_gain * share, 0, 1))
         elif self.cfg.controller.contacts == "stance":
             in_contact = (jnp.arange(2) == self.stance).astype(jnp.float32)
         else:
             in_contact = loaded.astype(jnp.float32)
         gains = ctl.Gains(kp=self._kp, kv=self._kv)
         p1 = ctl.computed_torque(sp, gains, mx, self.mx_hat, d, self._q0[k], self._dq0[k],
-                                 self._ddq0[k], in_contact, form=self.cfg.controller.form)
+                                 self._ddq0[k], in_contact, form=self.cfg.controller.form,
+                                 contact_eps=self.cfg.controller.contact_eps,
+                                 double_support=self._phase[k] == 1)
         tau = p1.at[jnp.asarray(sp.comp_index)].add(u)
         tau = jnp.clip(tau, -self._lim, self._lim)
         d = d.replace(ctrl=tau)

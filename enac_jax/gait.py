@@ -8,8 +8,8 @@ Pipeline (paper §2.2 and §4; Kajita et al. 2003 for the preview control):
    stance sole in double support (DSP);
 3. centre of mass by ZMP preview control on the cart-table (linear inverted pendulum) model at
    constant height ``gait.com_height`` (jerk input, integral action, preview ``gait.preview_time``);
-4. swing foot: minimum-jerk forward motion and a 64 τ³(1−τ)³ lift of ``gait.clearance``, both with
-   zero velocity and acceleration at lift-off and touch-down; feet stay flat;
+4. swing foot: minimum-jerk forward motion and a 16 τ²(1−τ)² lift of ``gait.clearance``, both with
+   zero velocity at lift-off and touch-down; feet stay flat;
 5. whole-body inverse kinematics on the MJCF's own kinematics (MuJoCo C): the base position and
    the 12 leg joints solve "sole sites at the planned feet poses, centre of mass of the whole
    multibody at the planned CoM" with the base upright; arms, waist and head at the nominal pose
@@ -143,8 +143,13 @@ def _min_jerk(tau):
 
 
 def _lift(tau):
-    z = 64 * tau ** 3 * (1 - tau) ** 3
-    dz = 64 * (3 * tau ** 2 * (1 - tau) ** 3 - 3 * tau ** 3 * (1 - tau) ** 2)
+    """Swing height profile 16 τ²(1−τ)²: peak 1 at τ = ½, zero velocity at lift-off and touch-down.
+
+    (64 τ³(1−τ)³ would also zero the accelerations, but it stays within 4 mm of the floor for the
+    last 10 % of the swing and the foot, lagging its reference by millimetres, strikes early.)
+    """
+    z = 16 * tau ** 2 * (1 - tau) ** 2
+    dz = 32 * tau * (1 - tau) * (1 - 2 * tau)
     return z, dz
 
 

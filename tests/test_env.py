@@ -1,0 +1,66 @@
+"""The episode under CTC alone (MJX), and the controller's hot path against the pure-JAX dynamics."""
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from enac_jax import config, controller, dynamics, env
+
+EXACT = ["model_error.mass_rel=0", "model_error.com_rel=0", "model_error.inertia_rel=0",
+         "init.joint_dev=0", "init.vel_dev=0"]
+
+
+@pytest.fixture(scope="module")
+def episode():
+    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", EXACT)
+    return env.Episode(cfg)
+
+
+def test_estimated_model_and_hot_path(episode):
+    """Ĥa* + ĥ from one MJX RNE pass on the estimated model = pure-JAX inverse dynamics (float64)."""
+    m = episode.mj_model
+    mh = controller.estimated_model(m, 0.1, 0.1, 0.1, seed=3)
+    assert abs(mh.body_mass.sum() / m.body_mass.sum() - 1) < 0.1
+    assert not np.allclose(mh.body_mass, m.body_mass)
+    rng = np.random.default_rng(0)
+    q = episode.ref.q0[100].copy()
+    q[7:] += rng.normal(0, 0.05, m.nq - 7)
+    v = episode.ref.dq0[100] + rng.normal(0, 0.2, m.nv)
+    a = rng.normal(0, 1.0, m.nv)
+    with jax.enable_x64(True):
+        mx = mjx.put_model(m)
+        mxh = mjx.put_model(mh)
+        d = mjx.make_data(mx).replace(qpos=jnp.asarray(q), qvel=jnp.asarray(v))
+        d = mjx.kinematics(mx, d)
+        b, _ = controller.estimated_rne(mxh, d, jnp.asarray(a))
+        rb = dynamics.RigidBodyModel.from_mujoco(mh)
+        ref = dynamics.inverse_dynamics(rb, jnp.asarray(q), jnp.asarray(v), jnp.asarray(a))
+        np.testing.assert_allclose(np.asarray(b), np.asarray(ref), rtol=1e-9, atol=1e-9)
+    # and against MuJoCo C's mj_rne on the estimated model
+    dc = mujoco.MjData(mh)
+    dc.qpos[:], dc.qvel[:] = q, v
+    mujoco.mj_forward(mh, dc)
+    dc.qacc[:] = a
+    out = np.zeros(mh.nv)
+    mujoco.mj_rne(mh, dc, 1, out)
+    np.testing.assert_allclose(np.asarray(b), out + mh.dof_armature * a, rtol=1e-8, atol=1e-8)
+
+
+def test_ctc_alone_completes_the_step(episode):
+    def reward_fn(dx, dy):
+        return -(dx ** 2 + dy ** 2)
+    f = jax.jit(lambda k: episode.rollout(k, reward_fn, mode="ctc", record=True))
+    psi, R, st, fell, traj = f(jax.random.PRNGKey(0))
+    s = env.summarize(jax.device_get(st), np.asarray(fell), episode.horizon)
+    assert s["fell"] == 0
+    assert bool(np.all(np.asarray(traj["live"])))
+    for k in ("dzmp", "qerr_leg", "verr_leg", "tau_comp", "F"):
+        assert np.all(np.isfinite(np.asarray(traj[k])))
+    # the stance sole carries the robot during single support
+    F = np.asarray(traj["F"])
+    ssp = episode.ref.phase == 0
+    total = F[ssp].sum(axis=(1, 2))
+    assert abs(np.median(total) / (episode.spec.mass * 9.81) - 1) < 0.1
+    assert s["joint_pos_rms_rad"] < 0.3
