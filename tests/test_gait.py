@@ -119,3 +119,61 @@ def test_F0_reproduces_multibody_zmp(setup):
     assert np.abs(cop - ref.zmp_mb).max() < 1e-6
     np.testing.assert_allclose(F0.sum(1), ref.vertical_force, rtol=1e-9)
     assert (F0 >= -1e-12).all()
+
+
+def _servo_replay(m, spec, ref, wn=60.0, sub=4):
+    """MuJoCo C replay of the reference with a stiff joint servo (gains wn² M_ii, 2 wn M_ii) and the
+    reference joint torques as feed-forward (inverse dynamics with the nominal sole forces F0).
+    Returns the measured normal forces (T, 8) at the sole spheres."""
+    import copy
+    mm = copy.deepcopy(m)
+    mm.opt.timestep = ref.dt / sub
+    mm.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_LIMIT)
+    mm.actuator_ctrlrange[:] *= 100
+    mf = gait._contactless(m)
+    d, di = mujoco.MjData(mm), mujoco.MjData(mf)
+    d.qpos[:] = ref.q0[0]
+    d.qpos[2] -= 0.0006
+    d.qvel[:] = ref.dq0[0]
+    dof, qa = spec.joint_dof, spec.joint_qpos
+    mujoco.mj_forward(mm, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(mm, d, M)
+    kp, kd = wn ** 2 * np.diag(M)[dof], 2 * wn * np.diag(M)[dof]
+    geoms = spec.sole_geoms.reshape(-1)
+    jp = np.zeros((3, m.nv))
+    Fm = np.zeros((ref.horizon, 8))
+    f6 = np.zeros(6)
+    for i in range(ref.horizon):
+        di.qpos[:], di.qvel[:], di.qacc[:] = ref.q0[i], ref.dq0[i], ref.ddq0[i]
+        mujoco.mj_inverse(mf, di)
+        g = di.qfrc_inverse.copy()
+        F0 = ref.F0[i].reshape(8)
+        for p, gid in enumerate(geoms):
+            if F0[p] > 0:
+                pt = di.geom_xpos[gid] - np.array([0, 0, spec.sole_radius])
+                mujoco.mj_jac(mf, di, jp, None, pt, m.geom_bodyid[gid])
+                g -= jp.T @ np.array([0, 0, F0[p]])
+        for _ in range(sub):
+            d.ctrl[:] = g[dof] + kp * (ref.q0[i, qa] - d.qpos[qa]) + kd * (ref.dq0[i, dof] - d.qvel[dof])
+            mujoco.mj_step(mm, d)
+        for c in range(d.ncon):
+            con = d.contact[c]
+            for p, gid in enumerate(geoms):
+                if gid in (con.geom1, con.geom2):
+                    mujoco.mj_contactForce(mm, d, c, f6)
+                    Fm[i, p] += f6[0]
+    return Fm
+
+
+def test_servo_replay_reads_F0(setup):
+    """Replaying the reference with a stiff servo, the sole sensors read F0 in single support."""
+    cfg, m, spec, ref = setup
+    Fm = _servo_replay(m, spec, ref)
+    F0 = ref.F0.reshape(-1, 8)
+    pts = ref.sole_points.reshape(-1, 8, 2)
+    mid = slice(ref.horizon // 6, int(0.6 * ref.horizon))   # single support, after the start transient
+    cop = lambda F: (F[mid, :, None] * pts[mid]).sum(1) / F[mid].sum(1)[:, None]
+    e = np.linalg.norm(cop(Fm) - cop(F0), axis=1)
+    assert np.sqrt(np.mean(e ** 2)) < 0.01                    # CoP within 1 cm RMS
+    assert np.abs(Fm[mid].sum(1) / F0[mid].sum(1) - 1).mean() < 0.15
