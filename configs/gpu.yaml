@@ -1,11 +1,9 @@
-# One GPU: large batches, the same episode.
-sim:
-  solver_iterations: 1
+# One GPU: large batches (N ≫ K: the ENAC least squares is well posed every update).
 enac:
   mode: batched
   batch_size: 4096
   step: trust_region
-  eps_kl: 0.05
+  eps_kl: 5.0
   ridge: 1.0e-6
 train:
   updates: 30

@@ -3,7 +3,7 @@ enac:
   mode: batched
   batch_size: 16
   step: trust_region
-  eps_kl: 0.05
+  eps_kl: 20.0
   ridge: 1.0e-4
 train:
   updates: 40

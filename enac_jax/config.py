@@ -155,6 +155,10 @@ class RewardConfig:
 class PolicyConfig:
     sigma_scale: float = f(2.0, lo=0.0)            # N·m, eq. (4) scale
     sigma_min: float = f(0.1, lo=0.0, lo_open=True)
+    # The compensator P2 acts every `action_hold` control steps (zero-order hold; 10 × 2 ms =
+    # 50 Hz) while the CTC runs at the control rate: 33 decisions per step instead of 333, which
+    # cuts the variance of ψ = Σ ∇θ log π tenfold. The paper gives no rate for P2.
+    action_hold: int = f(10, lo=1, hi=1000)
 
 
 @dataclass(frozen=True)

@@ -237,24 +237,28 @@ class Episode:
         psi0 = jnp.zeros((K,), jnp.float32)
         keys = jax.random.split(k_run, self.horizon)
 
+        hold = max(1, int(self.cfg.policy.action_hold))
+
         def body(carry, xs):
-            s, psi, R, st, disc = carry
+            s, psi, R, st, disc, u_prev = carry
             kk = xs
             sigma = jnp.zeros((), jnp.float32)
+            decide = (s.k % hold) == 0          # the compensator acts every `hold` control steps
             if mode == "ctc":
                 u = jnp.zeros(6, jnp.float32)
                 g = psi0
             else:
                 x = s.dzmp
                 if mode == "mean":
-                    u = actor_apply(theta, x)
+                    u = jnp.where(decide, actor_apply(theta, x), u_prev)
                     g = psi0
                 else:
                     mu, vjp = jax.vjp(lambda th: actor_apply(th, x), theta)
                     sigma = sigma_fn(s.r)
                     eps = jax.random.normal(kk, mu.shape, mu.dtype)
-                    u = mu + sigma * eps
+                    u = jnp.where(decide, mu + sigma * eps, u_prev)
                     (g,) = vjp(eps / sigma)          # ∇θ log π = J_μᵀ (u − μ)/σ²
+                    g = jnp.where(decide, g, 0.0)
             was_live = ~s.done
             s, out = self.step(s, u, reward_fn)
             live = out["live"]
@@ -271,11 +275,11 @@ class Episode:
                 verr2=st.verr2 + lf * jnp.mean(out["verr_leg"] ** 2),
                 ret=st.ret + out["r"], sig=st.sig + lf * sigma)
             rec = out if record else None
-            return (s, psi, R, st, disc * gamma), rec
+            return (s, psi, R, st, disc * gamma, u), rec
 
         init = (s0, psi0, jnp.zeros((), jnp.float32), _zeros_stats(jnp.float32),
-                jnp.ones((), jnp.float32))
-        (s, psi, R, st, _), traj = jax.lax.scan(body, init, keys)
+                jnp.ones((), jnp.float32), jnp.zeros(6, jnp.float32))
+        (s, psi, R, st, _, _), traj = jax.lax.scan(body, init, keys)
         return psi, R, st, s.fell, traj
 
 

@@ -273,8 +273,12 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
         bar.close()
     if int(ts.update) >= total:
         _save_traces(tr, ts.theta, out / "traces_last.npz")
-        from . import plots
-        plots.plot_run(out)
+        try:
+            from . import plots
+        except ImportError as e:  # e.g. a GPU image without matplotlib: `enac-jax plot` later
+            print(f"warning: no figures ({e}); run `enac-jax plot --run {out}`", file=sys.stderr)
+        else:
+            plots.plot_run(out)
     print(f"done: {int(ts.update)} updates in {time.time() - t_start:.1f} s -> {out}", file=sys.stderr)
     return out
 
