@@ -69,14 +69,18 @@ def _masked_weights_shaping():
 
 @functools.lru_cache(maxsize=None)
 def _strategy(population_size: int, K: int, dtype: str):
-    """One evosax ``CMA_ES`` object per (λ, K, dtype): states of equal configuration then have
-    equal tree structures (the object is a static field), so they can be stacked and vmapped."""
+    """One evosax ``CMA_ES`` object (and its default parameters) per (λ, K, dtype): states of
+    equal configuration then have equal tree structures (the object is a static field), so they
+    can be stacked and vmapped."""
     try:
         from evosax.algorithms import CMA_ES
     except ImportError as e:  # pragma: no cover - depends on the environment
         raise ImportError("learner 'cmaes' needs evosax (pip install evosax)") from e
-    return CMA_ES(population_size=population_size, solution=jnp.zeros((K,), dtype),
-                  fitness_shaping_fn=_masked_weights_shaping())
+    es = CMA_ES(population_size=population_size, solution=jnp.zeros((K,), dtype),
+                fitness_shaping_fn=_masked_weights_shaping())
+    # evosax computes the default parameters with a few dozen eager ops; one jitted program is
+    # several times cheaper to build (same values)
+    return es, jax.jit(lambda: es.default_params)()
 
 
 @struct.dataclass
@@ -111,8 +115,8 @@ def cmaes_init(theta0, sigma0=0.1, population_size=None, std_min=0.0, std_max=1e
     lam = default_population_size(K) if population_size is None else int(population_size)
     if lam < 2:
         raise ValueError(f"cmaes_init: population_size must be ≥ 2, got {lam}")
-    es = _strategy(lam, K, jnp.dtype(theta0.dtype).name)
-    params = es.default_params.replace(std_init=jnp.asarray(sigma0, theta0.dtype), std_min=std_min,
+    es, params = _strategy(lam, K, jnp.dtype(theta0.dtype).name)
+    params = params.replace(std_init=jnp.asarray(sigma0, theta0.dtype), std_min=std_min,
                                        std_max=std_max)
     es_state = es.init(_key0(), theta0, params)
     return CmaesState(es_state=es_state, params=params, stepped=jnp.asarray(False),

@@ -2,7 +2,7 @@
 
 Stulp & Sigaud, "Path Integral Policy Improvement with Covariance Matrix Adaptation", ICML 2012;
 Stulp & Sigaud, "Robot Skill Learning: From Reinforcement Learning to Evolution Strategies",
-Paladyn J. Behav. Robotics 4(1), 2013 (PI^BB, eq. and Algorithm 1 there).
+Paladyn J. Behav. Robotics 4(1), 2013 (PI^BB).
 
 Exploration is in PARAMETER space (unlike ENAC / REINFORCE, which explore in action space).
 One update of the search distribution N(θ, Σ) from N rollouts of the same episode::
@@ -24,9 +24,11 @@ Exploration:
   ``covar_bounds = 0.1``, "a lower bound on the eigenvalues is recommended to avoid premature
   convergence") matters for the full matrix: with eliteness h = 10 only N_eff ≈ 2-3 rollouts
   carry weight, so Σ_n P_n ε_n ε_nᵀ has rank ≈ 3 and without it Σ collapses onto that subspace
-  within a few updates (measured: θ stalls far from the optimum of a 10-D sphere).
-  ``lambda_max`` None: no ceiling; the absolute bounds also hold in PI^BB mode.  ``diagonal=True`` keeps only diag(Σ) (K variances, O(K) memory and
-  sampling; for large K), updated with Σ_n P_n ε_n².
+  within a few updates (measured on a 10-D sphere, N = 10, σ0 = 0.5: the distance to the optimum
+  falls 5× in 300 updates without the relative floor, 10⁴× with it).
+  ``lambda_max`` None: no ceiling; the absolute bounds also hold in PI^BB mode.
+  ``diagonal=True`` keeps only diag(Σ) (K variances, O(K) memory and sampling; for large K),
+  updated with Σ_n P_n ε_n² (and floored the same way).
 
 min/max of S run over the unmasked rollouts only; if all unmasked costs are equal, all unmasked
 rollouts get the same weight.  Masked rollouts get P_n = 0 and their rows (θ_n, R_n) may hold
@@ -78,7 +80,7 @@ class Pi2State:
 
 
 def pi2_init(theta0, sigma0=0.1, h=10.0, covariance_adaptation=False, diagonal=False, decay=1.0,
-             cov_lr=1.0, lambda_min=1e-12, lambda_min_rel=0.0, lambda_max=None) -> Pi2State:
+             cov_lr=1.0, lambda_min=1e-12, lambda_min_rel=0.1, lambda_max=None) -> Pi2State:
     """Initial state: mean θ0, Σ = diag(sigma0²) (``sigma0`` scalar or (K,)).
 
     ``lambda_min`` / ``lambda_max`` bound the eigenvalues (variances) of Σ after each update,

@@ -1,4 +1,4 @@
-"""Episodic REINFORCE with the optimal per-parameter baseline -- the "vanilla" policy gradient ENAC improves on.
+"""Episodic REINFORCE with the optimal per-parameter baseline: the "vanilla" gradient ENAC improves on.
 
 Williams (1992); the episodic form with the variance-minimising baseline of Peters & Schaal,
 "Reinforcement learning of motor skills with policy gradients", Neural Networks 21 (2008),
