@@ -38,6 +38,12 @@ def _parser():
     g.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     b = sub.add_parser("bench", help="throughput benchmark (benchmarks/throughput.py)")
     b.add_argument("args", nargs=argparse.REMAINDER)
+    c = sub.add_parser("compare", help="every learner over several seeds, same rollout budget")
+    c.add_argument("--config", default="configs/quick.yaml")
+    c.add_argument("--out", default="runs/compare")
+    c.add_argument("--learners", default="enac,reinforce,pi2,cmaes")
+    c.add_argument("--seeds", type=int, default=5)
+    c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     r = sub.add_parser("render", help="video of the learned step (MuJoCo renderer)")
     r.add_argument("--run", required=True)
     r.add_argument("--out", default=None)
@@ -127,6 +133,11 @@ def _dispatch(args) -> int:
         return 0
     if args.cmd == "render":
         return _render(args)
+    if args.cmd == "compare":
+        from .compare import run_compare
+        cfg = _load_cfg(args.config, args.overrides)
+        run_compare(cfg, Path(args.out), learners=tuple(args.learners.split(",")), seeds=args.seeds)
+        return 0
     return 2
 
 

@@ -153,7 +153,7 @@ class RewardConfig:
 
 @dataclass(frozen=True)
 class PolicyConfig:
-    sigma_scale: float = f(2.0, lo=0.0)            # N·m, eq. (4) scale
+    sigma_scale: float = f(1.0, lo=0.0)            # N·m, eq. (4) scale
     sigma_min: float = f(0.1, lo=0.0, lo_open=True)
     # The compensator P2 acts every `action_hold` control steps (zero-order hold; 10 × 2 ms =
     # 50 Hz) while the CTC runs at the control rate: 33 decisions per step instead of 333, which
@@ -183,7 +183,16 @@ class TrainConfig:
     seed: int = f(0, lo=0)
     checkpoint_every: int = f(10, lo=1)
     eval_episodes: int = f(4, lo=1)
-    learner: Literal["enac", "reinforce", "pi2", "cmaes"] = "enac"
+    learner: Literal["enac", "reinforce", "pi2", "pi2cma", "cmaes"] = "enac"
+
+
+@dataclass(frozen=True)
+class BaselinesConfig:
+    """Hyper-parameters of the other learners (enac_jax.baselines), same rollouts as ENAC."""
+    alpha: float = f(0.05, lo=0.0, lo_open=True)    # REINFORCE normalised step
+    sigma0: float = f(0.3, lo=0.0, lo_open=True)    # PI² / CMA-ES parameter-space exploration
+    h: float = f(10.0, lo=0.0, lo_open=True)        # PI² eliteness
+    decay: float = f(0.98, lo=0.0, hi=1.0)          # PI^BB exploration decay per update
 
 
 @dataclass(frozen=True)
@@ -200,6 +209,7 @@ class Config:
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     enac: EnacConfig = field(default_factory=EnacConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    baselines: BaselinesConfig = field(default_factory=BaselinesConfig)
 
 
 # --------------------------------------------------------------------------- parsing

@@ -37,6 +37,7 @@ class TrainState:
     w_ref: jax.Array
     key: jax.Array
     update: jax.Array
+    lstate: object = None     # state of a baseline learner (train.learner != "enac"); 0 for ENAC
 
 
 def reward_params(cfg: Config) -> fuzzy.RewardParams:
@@ -67,16 +68,28 @@ class Trainer:
             mode=e.step, alpha=e.alpha, eps_kl=e.eps_kl,
             schedule={"kind": "exponential", "decay": 0.98} if e.step == "schedule" else None,
             max_norm=e.max_norm or None)
-        self.update = jax.jit(self._update)
+        self.learner = None
+        if cfg.train.learner != "enac":
+            from .baselines import get_learner
+            self.learner = get_learner(cfg.train.learner)
+            b = cfg.baselines
+            lcfg = {"reinforce": {"alpha": b.alpha, "step": "normalized"},
+                    "pi2": {"sigma0": b.sigma0, "h": b.h, "decay": b.decay},
+                    "pi2cma": {"sigma0": b.sigma0, "h": b.h},
+                    "cmaes": {"sigma0": b.sigma0, "population_size": self.batch}}[cfg.train.learner]
+            self.learner_cfg = lcfg
+        self.update = jax.jit(self._update if self.learner is None else self._update_baseline)
         self.evaluate = jax.jit(self._evaluate, static_argnames=("mode", "record", "n"))
 
     # ------------------------------------------------------------------ state
     def init_state(self) -> TrainState:
         key = jax.random.PRNGKey(self.cfg.train.seed)
+        lstate = (jnp.zeros((), jnp.float32) if self.learner is None
+                  else self.learner.init(self.theta0, self.learner_cfg))
         return TrainState(theta=self.theta0, opt_state=self.optimizer.init(self.theta0),
                           stats=enac.stats_init(self.K, self.theta0.dtype),
                           w_ref=jnp.zeros_like(self.theta0), key=key,
-                          update=jnp.zeros((), jnp.int32))
+                          update=jnp.zeros((), jnp.int32), lstate=lstate)
 
     # ------------------------------------------------------------------ rollouts
     def rollouts(self, theta, key, n, mode="stochastic", record=False, deviation=None):
@@ -105,6 +118,38 @@ class Trainer:
         m.update(w_norm=jnp.linalg.norm(jnp.where(jnp.isfinite(res.w), res.w, 0.0)),
                  gate_angle=res.angle, stepped=res.stepped, fall_fraction=fall_frac, skipped=skip,
                  theta_norm=jnp.linalg.norm(res.theta), J=res.J)
+        return new, m
+
+    def _update_baseline(self, ts: TrainState):
+        """The same harness for the other learners (enac_jax.baselines): action-space learners
+        use ψ and R of SAM rollouts like ENAC; parameter-space learners run one θ_n per rollout
+        with the deterministic ACTOR (σ = 0) and use only R_n."""
+        e = self.cfg.enac
+        key, k_roll, k_samp = jax.random.split(ts.key, 3)
+        L = self.learner
+        if L.kind == "action":
+            psi, R, st, fell, _ = self.rollouts(ts.lstate.theta, k_roll, self.batch)
+            finite = jnp.all(jnp.isfinite(psi), axis=1) & jnp.isfinite(R)
+        else:
+            thetas = L.sample(ts.lstate, k_samp, self.batch)
+            keys = jax.random.split(k_roll, self.batch)
+            fn = lambda th, k: self.ep.rollout(k, self.reward_fn, self.apply, th, self.sigma_fn,
+                                               mode="mean", gamma=e.gamma)
+            psi, R, st, fell, _ = jax.vmap(fn)(thetas, keys)
+            finite = jnp.isfinite(R)
+        ok = finite & ~fell
+        fall_frac = 1.0 - jnp.mean(ok.astype(jnp.float32))
+        skip = fall_frac > e.max_fall_fraction
+        mask = ok & ~skip
+        if L.kind == "action":
+            ls = L.update(ts.lstate, psi, R, mask.astype(jnp.float32))
+        else:
+            ls = L.update(ts.lstate, thetas, R, mask.astype(jnp.float32))
+        new = ts.replace(theta=ls.theta, lstate=ls, key=key, update=ts.update + 1)
+        m = _episode_metrics(st, fell, mask)
+        z = jnp.zeros((), jnp.float32)
+        m.update(w_norm=z, gate_angle=z, stepped=ls.stepped, fall_fraction=fall_frac, skipped=skip,
+                 theta_norm=jnp.linalg.norm(ls.theta), J=z)
         return new, m
 
     def _evaluate(self, theta, key, mode="mean", record=False, n=1, deviation=None):
@@ -249,26 +294,36 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
         from tqdm import tqdm
         bar = tqdm(total=total, initial=start, desc="ENAC", unit="upd", file=sys.stderr)
     t_start = time.time()
-    with open(metrics_path, "a") as fh:
-        for u in range(start, total):
-            t0 = time.time()
-            ts, m = tr.update(ts)
-            m = _to_py(jax.device_get(m))
-            m["update"] = u
-            m["episodes"] = (u + 1) * tr.batch
-            m["wall_s"] = time.time() - t0
-            fh.write(json.dumps(m) + "\n")
-            fh.flush()
-            if m.get("skipped"):
-                print(f"warning: update {u}: {m['fall_fraction']:.0%} of rollouts fell; θ kept",
-                      file=sys.stderr)
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(zmp=f"{m['zmp_rms_mm']:.1f}mm", ret=f"{m['ret']:.1f}")
-            if (u + 1) % cfg.train.checkpoint_every == 0 or u + 1 == total:
-                _save(mgr, ts, u + 1)
-            if stop_after is not None and u + 1 >= stop_after:
-                break
+    u = start
+    try:
+        with open(metrics_path, "a") as fh:
+            for u in range(start, total):
+                t0 = time.time()
+                new_ts, m = tr.update(ts)
+                m = _to_py(jax.device_get(m))
+                ts = new_ts
+                m["update"] = u
+                m["episodes"] = (u + 1) * tr.batch
+                m["wall_s"] = time.time() - t0
+                fh.write(json.dumps(m) + "\n")
+                fh.flush()
+                if m.get("skipped"):
+                    print(f"warning: update {u}: {m['fall_fraction']:.0%} of rollouts fell; θ kept",
+                          file=sys.stderr)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(zmp=f"{m['zmp_rms_mm']:.1f}mm", ret=f"{m['ret']:.1f}")
+                if (u + 1) % cfg.train.checkpoint_every == 0 or u + 1 == total:
+                    _save(mgr, ts, u + 1)
+                if stop_after is not None and u + 1 >= stop_after:
+                    break
+    except KeyboardInterrupt:  # SIGINT: keep what is done, resumable with --resume
+        done = int(ts.update)
+        if done > 0 and done not in mgr.all_steps():
+            _save(mgr, ts, done)
+        print(f"interrupted: checkpoint at update {done}; continue with --resume {out}",
+              file=sys.stderr)
+        raise
     if bar is not None:
         bar.close()
     if int(ts.update) >= total:

@@ -1,0 +1,75 @@
+"""Training runs: metrics, checkpoints, resume to the same result, init-from, eval and plots."""
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from enac_jax import config, train
+from enac_jax.evaluate import evaluate_run
+
+OVR = ["enac.batch_size=2", "train.updates=3", "train.checkpoint_every=1", "enac.eps_kl=2.0"]
+
+
+def _rows(run):
+    rows = [json.loads(l) for l in (run / "metrics.jsonl").read_text().splitlines() if l.strip()]
+    for r in rows:
+        r.pop("wall_s")
+    return rows
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR)
+    base = tmp_path_factory.mktemp("runs")
+    a = train.train(cfg, base / "a", progress=False)
+    b = train.train(cfg, base / "b", progress=False, stop_after=1)   # "killed" after update 1
+    with open(b / "metrics.jsonl", "a") as fh:                        # a half-written later row
+        fh.write(json.dumps({"update": 1, "ret": 0.0, "wall_s": 0.0}) + "\n")
+    train.train(cfg, b, resume=True, progress=False)
+    return cfg, a, b
+
+
+def test_run_folder_contents(runs):
+    cfg, a, b = runs
+    rows = _rows(a)
+    assert [r["update"] for r in rows] == [0, 1, 2]
+    for k in ("ret", "zmp_rms_x_mm", "zmp_rms_y_mm", "zmp_max_x_mm", "joint_pos_rms_rad",
+              "joint_vel_rms_rad_s", "sigma", "w_norm", "gate_angle", "fall_fraction"):
+        assert k in rows[0] and rows[0][k] is not None
+    assert config.load(a / "config.yaml") == cfg
+    info = json.loads((a / train.MARKER).read_text())
+    assert info["seed"] == cfg.train.seed and "jax" in info["versions"]
+    for f in ("fig5_return.png", "fig6_zmp_x.png", "fig7_zmp_y.png", "fig8_joint_angle_err.png",
+              "fig9_joint_vel_err.png", "traces_first.npz", "traces_last.npz"):
+        assert (a / f).exists(), f
+
+
+def test_resume_gives_the_same_theta_and_metrics(runs):
+    cfg, a, b = runs
+    assert _rows(a) == _rows(b)
+    _, _, ta = train.load_run(a)
+    _, _, tb = train.load_run(b)
+    np.testing.assert_array_equal(np.asarray(ta.theta), np.asarray(tb.theta))
+    assert int(ta.update) == int(tb.update) == cfg.train.updates
+    assert not np.array_equal(np.asarray(ta.theta), np.asarray(train.Trainer(cfg).theta0))
+
+
+def test_resume_refuses_changed_config(runs):
+    cfg, a, b = runs
+    changed = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR + ["gait.speed=0.5"])
+    with pytest.raises(config.ConfigError, match="gait.speed"):
+        train.resume_config_check(a, changed, force=False)
+    train.resume_config_check(a, changed, force=True)
+
+
+def test_init_from_and_eval(runs, tmp_path):
+    cfg, a, b = runs
+    cfg1 = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR[:-2] + ["train.updates=1"])
+    c = train.train(cfg1, tmp_path / "c", init_from=str(a), progress=False)
+    assert len(_rows(c)) == 1
+    cfg_a, tr, ts = train.load_run(a)
+    out = evaluate_run(cfg_a, tr, ts, n_heldout=2, heldout_model=False)
+    for k in ("episodes", "fell", "zmp_rms_x_mm", "zmp_rms_y_mm", "joint_pos_rms_rad", "return"):
+        assert k in out and k in out["ctc_only"]
+    assert out["heldout_init"]["learned"]["episodes"] == 2
