@@ -1,0 +1,182 @@
+"""benchmarks/throughput.py: argument checks and report (fast, always run) and a smoke run of the
+measured paths (compiles MJX shapes, ~3-5 min on 2 CPU cores: only with ENAC_BENCH_TEST=1).
+
+    ENAC_BENCH_TEST=1 .venv/bin/python -m pytest tests/test_benchmarks.py
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+BENCH_DIR = Path(__file__).resolve().parent.parent / "benchmarks"
+if str(BENCH_DIR) not in sys.path:
+    # importable by name, so that the spawned MuJoCo C workers can unpickle their target
+    sys.path.insert(0, str(BENCH_DIR))
+import throughput as tp  # noqa: E402
+
+slow = pytest.mark.skipif(os.environ.get("ENAC_BENCH_TEST") != "1",
+                          reason="compiles MJX (minutes on CPU); set ENAC_BENCH_TEST=1")
+
+
+# --------------------------------------------------------------------------- fast
+def test_parse_args_defaults():
+    a = tp.parse_args([])
+    assert a.batches == [1, 64, 256] and a.steps is None and a.repeats == 3
+    assert a.variants == ["bare", "full", "ctc", "dyn"] and not a.mujoco_c and a.c_form == "paper"
+    a = tp.parse_args(["--batches", "16,1", "--steps", "5", "--variants", "bare,full",
+                       "--set", "sim.solver_iterations=1", "--set", "enac.gamma=0.99"])
+    assert a.batches == [16, 1] and a.steps == 5 and a.variants == ["bare", "full"]
+    assert a.overrides == ["sim.solver_iterations=1", "enac.gamma=0.99"]
+
+
+@pytest.mark.parametrize("argv", [["--batches", "1,x"], ["--batches", "0"], ["--batches", ""],
+                                  ["--variants", "bare,warp"], ["--steps", "0"], ["--repeats", "0"],
+                                  ["--c-procs", "0"]])
+def test_parse_args_rejects(argv):
+    with pytest.raises(tp.BenchError):
+        tp.parse_args(argv)
+
+
+def test_bad_input_one_line_exit_2(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert tp.main(["--config", str(tmp_path / "missing.yaml"), "--out", str(out)]) == 2
+    assert tp.main(["--variants", "nope", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(e.startswith("throughput.py: error: ") for e in err)
+    assert not out.exists()
+    with pytest.raises(SystemExit) as e:
+        tp.main(["--no-such-flag"])
+    assert e.value.code == 2
+
+
+def test_ratios_and_table():
+    rows = [dict(variant="bare", batch=16, rate=2000.0, compile_s=60.0, peak_bytes=None, xla_bytes=3 << 20),
+            dict(variant="full", batch=16, rate=1500.0, compile_s=90.0, peak_bytes=5 << 20, xla_bytes=None),
+            dict(variant="full", batch=64, rate=9000.0, compile_s=90.0, peak_bytes=None, xla_bytes=None),
+            dict(variant="dyn_mjx_fwd", batch=16, rate=1000.0, compile_s=1.0),
+            dict(variant="dyn_ours", batch=16, rate=4000.0, compile_s=1.0),
+            dict(variant="ctc", batch=64, rate=None, error="XlaRuntimeError: RESOURCE_EXHAUSTED"),
+            dict(variant="mujoco_c_2proc_paper", batch=2, rate=7000.0, compile_s=None)]
+    tp.ratios(rows)
+    r = {(x["variant"], x["batch"]): x for x in rows}
+    assert r[("bare", 16)]["ratio"] == 1.0
+    assert r[("full", 16)]["ratio"] == pytest.approx(0.75) and r[("full", 16)]["ratio_to"] == "bare"
+    assert r[("full", 64)]["ratio"] is None          # no bare at that batch
+    assert r[("dyn_ours", 16)]["ratio"] == pytest.approx(4.0)
+    assert r[("dyn_ours", 16)]["ratio_to"] == "dyn_mjx_fwd"
+    assert r[("mujoco_c_2proc_paper", 2)]["ratio"] is None
+    t = tp.table(rows).splitlines()
+    assert t[0].startswith("| variant | batch |") and len(t) == 2 + len(rows)
+    assert "| full | 16 | 1.5 k | 0.75 | 90.0 | 5.00 | n/a |" in t
+    assert "| ctc | 64 | error | — |" in tp.table(rows)
+
+
+# --------------------------------------------------------------------------- slow: compiles MJX
+@pytest.fixture(scope="module")
+def setup():
+    cfg, ep, tr = tp.build("configs/quick.yaml")
+    return cfg, ep, tr, tp.reset_state(ep)
+
+
+@slow
+def test_main_smoke(tmp_path_factory, capsys):
+    """bare + full at batch 2 for 5 steps (the two compiled MJX shapes), MuJoCo C in 1 and 2
+    processes, JSON and table."""
+    out = tmp_path_factory.mktemp("bench") / "r.json"
+    rc = tp.main(["--batches", "2", "--steps", "5", "--variants", "bare,full", "--repeats", "1",
+                  "--mujoco-c", "--c-steps", "40", "--c-procs", "2", "--out", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    res = json.loads(out.read_text())
+    assert res["complete"] and res["steps"] == 5 and res["device"] and res["versions"]["jax"]
+    rows = {r["variant"]: r for r in res["rows"]}
+    for v in ("bare", "full"):
+        assert rows[v]["batch"] == 2 and rows[v]["rate"] > 0 and rows[v]["compile_s"] > 0
+        assert len(rows[v]["times_s"]) == 1
+    assert rows["full"]["ratio"] == pytest.approx(rows["full"]["rate"] / rows["bare"]["rate"])
+    c1, c2 = rows["mujoco_c_1proc_paper"], rows["mujoco_c_2proc_paper"]
+    assert c1["rate"] > 0 and c2["rate"] > 0 and res["mujoco_c"]["all"]["procs"] == 2
+    assert text.rstrip().splitlines()[-1].startswith("| mujoco_c_2proc_paper | 2 |")
+
+
+def _scan_carry_shapes(jaxpr):
+    out = []
+    for eq in jaxpr.eqns:
+        if eq.primitive.name == "scan":
+            out += [tuple(v.aval.shape) for v in eq.outvars]
+        for p in eq.params.values():
+            for sub in (p if isinstance(p, (list, tuple)) else [p]):
+                inner = getattr(sub, "jaxpr", None)
+                if inner is not None:
+                    out += _scan_carry_shapes(getattr(inner, "jaxpr", inner))
+    return out
+
+
+@slow
+@pytest.mark.parametrize("mode", ["ctc", "stochastic"])
+def test_rollout_really_batched(setup, mode):
+    """Every env is simulated: the scan carries a (B, nq) qpos even where nothing depends on the
+    key (ctc mode, fixed initial deviation), instead of one env broadcast by vmap."""
+    import jax
+    cfg, ep, tr, s0 = setup
+    fn = tp.make_rollout(ep, tr, 2, mode)
+    jaxpr = jax.make_jaxpr(fn)(*tp.rollout_inputs(ep, tr, 3))
+    assert (3, ep.mj_model.nq) in _scan_carry_shapes(jaxpr.jaxpr)
+
+
+@slow
+def test_dyn_ours_runs(setup):
+    cfg, ep, tr, s0 = setup
+    q, v = tp.dyn_inputs(ep, s0, 2)
+    m = tp.measure(tp.make_dyn_ours(ep, 3), (q, v), repeats=1)
+    assert m["median_s"] > 0 and m["compile_s"] > 0
+
+
+@slow
+def test_mujoco_c_controller_matches_jax(setup):
+    """The NumPy CTC of the MuJoCo C baseline gives the JAX controller's torques (both forms)."""
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+    from mujoco import mjx
+    from enac_jax import controller as ctl
+    cfg, ep, tr, s0 = setup
+    p = tp.c_payload(ep, "paper", s0)
+    gains = ctl.Gains(kp=jnp.asarray(ep.gains.kp, jnp.float32), kv=jnp.asarray(ep.gains.kv, jnp.float32))
+    stance = (jnp.arange(2) == ep.stance).astype(jnp.float32)
+    r = ep.ref
+
+    def jax_tau(d, form):
+        d = mjx.fwd_velocity(ep.mx, mjx.fwd_position(ep.mx, d))
+        return ctl.computed_torque(ep.spec, gains, ep.mx, ep.mx_hat, d, jnp.asarray(r.q0[0], jnp.float32),
+                                   jnp.asarray(r.dq0[0], jnp.float32), jnp.asarray(r.ddq0[0], jnp.float32),
+                                   stance, form=form, contact_eps=cfg.controller.contact_eps)
+
+    for form in ("paper", "projected"):
+        tj = np.clip(np.asarray(jax.jit(lambda d: jax_tau(d, form))(s0.d)), -p["lim"], p["lim"])
+        seen = {}
+        real = mujoco.mj_step
+        mujoco.mj_step = lambda m, d: seen.setdefault("ctrl", d.ctrl.copy())
+        try:
+            tp.c_run(dict(p, form=form), 1, 5, warmup=0)
+        finally:
+            mujoco.mj_step = real
+        tn = seen["ctrl"]
+        assert np.linalg.norm(tj - tn) <= 1e-4 * np.linalg.norm(tn), form
+
+
+@slow
+def test_mujoco_c_tracks_reference(setup):
+    """The baseline controller (paper form) carries MEXONE through the window in MuJoCo C."""
+    cfg, ep, tr, s0 = setup
+    p = tp.c_payload(ep, "paper", s0)
+    res = tp.c_run(p, ep.horizon, ep.horizon, warmup=0)
+    q = np.asarray(res["qpos"])
+    assert res["last_k"] == ep.horizon
+    assert abs(q[2] - ep.ref.q0[-1][2]) < 0.03
+    assert np.sqrt(np.mean((q[7:] - ep.ref.q0[-1][7:]) ** 2)) < 0.05
