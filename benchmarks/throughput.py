@@ -578,6 +578,8 @@ def write_json(path: Path, data: dict) -> None:
 # --------------------------------------------------------------------------- main
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["--"]:           # `enac-jax bench -- ARGS` passes the separator through
+        argv = argv[1:]
     try:
         a = parse_args(argv)
         from enac_jax.config import ConfigError

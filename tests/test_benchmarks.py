@@ -46,8 +46,9 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys):
     out = tmp_path / "r.json"
     assert tp.main(["--config", str(tmp_path / "missing.yaml"), "--out", str(out)]) == 2
     assert tp.main(["--variants", "nope", "--out", str(out)]) == 2
+    assert tp.main(["--", "--batches", "1,x", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and all(e.startswith("throughput.py: error: ") for e in err)
+    assert len(err) == 3 and all(e.startswith("throughput.py: error: ") for e in err)
     assert not out.exists()
     with pytest.raises(SystemExit) as e:
         tp.main(["--no-such-flag"])
