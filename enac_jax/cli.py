@@ -56,6 +56,13 @@ def _fail(msg: str) -> int:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["bench"]:          # pass every flag through to benchmarks/throughput.py
+        import runpy
+        from .config import PACKAGE_ROOT
+        sys.argv = ["throughput.py"] + argv[1:]
+        runpy.run_path(str(PACKAGE_ROOT / "benchmarks" / "throughput.py"), run_name="__main__")
+        return 0
     args = _parser().parse_args(argv)
     from .config import ConfigError
     from .robot import RobotError
@@ -125,12 +132,6 @@ def _dispatch(args) -> int:
         return 0
     if args.cmd == "gait":
         return _gait(args)
-    if args.cmd == "bench":
-        import runpy
-        sys.argv = ["throughput.py"] + list(args.args)
-        from .config import PACKAGE_ROOT
-        runpy.run_path(str(PACKAGE_ROOT / "benchmarks" / "throughput.py"), run_name="__main__")
-        return 0
     if args.cmd == "render":
         return _render(args)
     if args.cmd == "compare":
