@@ -72,9 +72,29 @@ def test_derivatives_are_consistent(setup):
     cols_v = np.r_[0:3, 6:m.nv]
     fd = (ref.q0[2:, cols_q] - ref.q0[:-2, cols_q]) / (2 * dt)
     scale = np.abs(ref.dq0[:, cols_v]).max()
-    assert np.abs(fd - ref.dq0[1:-1, cols_v]).max() < 2e-3 * scale
-    fdd = (ref.dq0[2:] - ref.dq0[:-2]) / (2 * dt)
-    assert np.abs(fdd - ref.ddq0[1:-1]).max() < 2e-2 * np.abs(ref.ddq0).max()
+    err = np.abs(fd - ref.dq0[1:-1, cols_v]).max(axis=1)
+    # O(dt²) everywhere but at the lift-off/strike samples, where the 16τ²(1−τ)² lift has a
+    # (designed) jump in acceleration and the central difference straddles the kink
+    assert np.quantile(err, 0.98) < 1e-3 * scale and err.max() < 5e-3 * scale
+    # accelerations: the CoM acceleration J_com q̈0 + J̇_com q̇0 equals the second difference of
+    # the CoM positions of the plan (independent of how q̈0 was computed)
+    d = mujoco.MjData(m)
+    jc = np.zeros((3, m.nv))
+
+    def jcom(q):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_jacSubtreeCom(m, d, jc, spec.base_body)
+        return jc.copy()
+
+    worst = 0.0
+    for i in range(5, ref.horizon - 5, 13):
+        jdot = (jcom(ref.q0[i + 1]) - jcom(ref.q0[i - 1])) / (2 * dt)
+        a = jcom(ref.q0[i]) @ ref.ddq0[i] + jdot @ ref.dq0[i]
+        a_plan = (ref.com[i + 1] - 2 * ref.com[i] + ref.com[i - 1]) / dt ** 2
+        worst = max(worst, np.abs(a - a_plan).max())
+    assert worst < 0.05                                        # m/s², against |a| ~ 1–5 m/s²
     # velocity IK: the sole and CoM velocities of dq0 equal the plan's (independent of q0's FD)
     d = mujoco.MjData(m)
     jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
