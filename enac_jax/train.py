@@ -113,7 +113,7 @@ class Trainer:
                                w_ref=ts.w_ref, optimizer=self.optimizer,
                                post_step_decay=e.post_step_decay)
         new = TrainState(theta=res.theta, opt_state=res.opt_state, stats=res.stats, w_ref=res.w_ref,
-                         key=key, update=ts.update + 1)
+                         key=key, update=ts.update + 1, lstate=ts.lstate)
         m = _episode_metrics(st, fell, mask)
         m.update(w_norm=jnp.linalg.norm(jnp.where(jnp.isfinite(res.w), res.w, 0.0)),
                  gate_angle=res.angle, stepped=res.stepped, fall_fraction=fall_frac, skipped=skip,
