@@ -22,7 +22,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from . import enac, fuzzy, policy
+from . import distributed, enac, fuzzy, policy
 from .config import Config, ConfigError, diff, dump, load, to_dict
 from .env import Episode, EpisodeStats
 
@@ -50,6 +50,7 @@ def reward_params(cfg: Config) -> fuzzy.RewardParams:
 class Trainer:
     def __init__(self, cfg: Config, episode: Episode | None = None):
         self.cfg = cfg
+        distributed.maybe_initialize()    # multi-host (JAX_COORDINATOR_ADDRESS, …), if set
         self.ep = episode if episode is not None else Episode(cfg)
         a = cfg.actor
         self.module, params0 = fuzzy.actor_init(
@@ -64,6 +65,9 @@ class Trainer:
         self.sigma_fn = lambda r: policy.sam_sigma(r, pc.sigma_scale, pc.sigma_min)
         e = cfg.enac
         self.batch = 1 if e.mode == "sequential" else e.batch_size
+        self.mesh = distributed.make_mesh()    # every device of every process, axis "batch"
+        if e.mode != "sequential":
+            distributed.check_batch(self.batch, self.mesh, "enac.batch_size")
         self.optimizer = enac.make_optimizer(
             mode=e.step, alpha=e.alpha, eps_kl=e.eps_kl,
             schedule={"kind": "exponential", "decay": 0.98} if e.step == "schedule" else None,
@@ -80,6 +84,11 @@ class Trainer:
             self.learner_cfg = lcfg
         self.update = jax.jit(self._update if self.learner is None else self._update_baseline)
         self.evaluate = jax.jit(self._evaluate, static_argnames=("mode", "record", "n"))
+        # array arguments replicated over the mesh before the call: a fresh state (single-device
+        # arrays) and the outputs of an update (on the mesh) then hit the same compiled program
+        self.update = distributed.on_mesh(self.update, self.mesh)
+        self.evaluate = distributed.on_mesh(self.evaluate, self.mesh,
+                                            static_argnames=("mode", "record", "n"))
 
     # ------------------------------------------------------------------ state
     def init_state(self) -> TrainState:
@@ -94,10 +103,11 @@ class Trainer:
     # ------------------------------------------------------------------ rollouts
     def rollouts(self, theta, key, n, mode="stochastic", record=False, deviation=None):
         keys = jax.random.split(key, n)
-        fn = lambda k: self.ep.rollout(k, self.reward_fn, self.apply, theta, self.sigma_fn,
-                                       mode=mode, gamma=self.cfg.enac.gamma, record=record,
-                                       deviation=deviation)
-        return jax.vmap(fn)(keys)
+        fn = lambda k, theta, deviation: self.ep.rollout(
+            k, self.reward_fn, self.apply, theta, self.sigma_fn, mode=mode,
+            gamma=self.cfg.enac.gamma, record=record, deviation=deviation)
+        # vmap over the keys, batch sharded over the mesh; θ and the deviation replicated
+        return distributed.batch_map(fn, self.mesh, keys, replicated=(theta, deviation))
 
     def _update(self, ts: TrainState):
         e = self.cfg.enac

@@ -1,0 +1,258 @@
+"""Rollouts over every device and host, through JAX's own machinery (no home-made scheduler).
+
+* :func:`maybe_initialize` joins a multi-host run with ``jax.distributed.initialize`` when the
+  standard environment variables say so (``JAX_COORDINATOR_ADDRESS``, ``JAX_NUM_PROCESSES``,
+  ``JAX_PROCESS_ID``); without them it does nothing (one host).  It must run before anything
+  touches the XLA backend (``jax.devices()``, an array, a model put on the device).
+* :func:`make_mesh` is a ``jax.sharding.Mesh`` of all devices of all processes
+  (``jax.devices()``), batch axis ``"batch"``.  Its axes are ``AxisType.Auto``: XLA's SPMD
+  partitioner inserts the collectives (so the sums over the batch in ``enac.stats_update``,
+  ΦᵀΦ and ΦᵀR, become per-device partial sums plus one all-reduce inside the same jit).
+* :func:`batch_map` is ``jax.vmap`` over the leading axis, partitioned over the mesh's batch axis
+  with ``jax.shard_map``: each device vmaps its own N/D keys with no communication during the
+  episode, and the outputs are batch-sharded global arrays.  The same code runs on one device (a
+  mesh of one: the shard is the whole batch) and on many -- there is no branch for one.
+
+  Why ``shard_map`` and not only ``with_sharding_constraint`` on the keys: with the constraint
+  alone, XLA's partitioner also splits the vmapped MJX episode correctly, but it turns the
+  batched solver ``while`` loop's "any rollout not converged" test into an all-reduce over the
+  devices (checked on 4 CPU devices: one ``pred[] all-reduce`` in the loop condition), i.e. one
+  cross-device synchronisation per solver iteration per physics step.  Inside ``shard_map`` that
+  test stays per device.  The keys are still constrained to the batch sharding first.
+
+Batches that do not divide evenly: the *training* batch (``enac.batch_size``) must be a multiple
+of the device count -- :func:`check_batch` raises :class:`~enac_jax.config.ConfigError` (padding
+would silently spend up to D−1 rollouts per update on nothing).  Every other batch (evaluation
+with ``n = 1``, held-out episodes, sequential mode's one rollout per update) is padded by
+:func:`batch_map` up to the next multiple (duplicated inputs) and the padding is cut off again.
+"""
+from __future__ import annotations
+
+import functools
+import inspect
+import os
+from collections.abc import Callable, Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec as P
+
+from .config import ConfigError
+
+BATCH = "batch"
+ENV_COORDINATOR = "JAX_COORDINATOR_ADDRESS"
+ENV_NUM_PROCESSES = "JAX_NUM_PROCESSES"
+ENV_PROCESS_ID = "JAX_PROCESS_ID"
+
+__all__ = ["BATCH", "distributed_params", "maybe_initialize", "is_main_process", "make_mesh",
+           "batch_sharding", "replicated_sharding", "shard_batch", "replicate", "constrain_batch",
+           "constrain_replicated", "check_batch", "padded_size", "batch_map", "on_mesh", "n_devices"]
+
+
+# --------------------------------------------------------------------------- multi-host
+def _int_or_none(key: str, v):
+    if v is None or v == "":
+        return None
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{key}: expected an integer, got {v!r}") from None
+
+
+def distributed_params(source=None) -> dict | None:
+    """``dict(coordinator_address=, num_processes=, process_id=)`` of a multi-host run, or None.
+
+    ``source``: None (``os.environ``), a mapping with the ``JAX_*`` keys (an environment), or a
+    config object with a ``distributed`` section (``coordinator_address``, ``num_processes``,
+    ``process_id``; enac_jax's Config has none today).  Environment variables win over a config.
+    None when no coordinator address is given (a single-host run).
+    """
+    cfg = {}
+    env = os.environ
+    if isinstance(source, Mapping):
+        env = source
+    elif source is not None:
+        d = getattr(source, "distributed", None)
+        if d is not None:
+            cfg = {k: getattr(d, k, None) for k in ("coordinator_address", "num_processes",
+                                                      "process_id")}
+    addr = env.get(ENV_COORDINATOR) or cfg.get("coordinator_address")
+    if not addr:
+        return None
+    num = _int_or_none(ENV_NUM_PROCESSES, env.get(ENV_NUM_PROCESSES, cfg.get("num_processes")))
+    pid = _int_or_none(ENV_PROCESS_ID, env.get(ENV_PROCESS_ID, cfg.get("process_id")))
+    return dict(coordinator_address=str(addr), num_processes=num, process_id=pid)
+
+
+def maybe_initialize(source=None, **kwargs) -> bool:
+    """Call ``jax.distributed.initialize`` if a coordinator address is given; idempotent.
+
+    Returns True when this process is part of a (now) initialised multi-process run.  A missing
+    process count / id is left to JAX's cluster auto-detection (SLURM, Open MPI, ...).  ``kwargs``
+    go to ``jax.distributed.initialize`` (e.g. ``initialization_timeout``, ``local_device_ids``).
+    """
+    if jax.distributed.is_initialized():
+        return True
+    p = distributed_params(source)
+    if p is None:
+        return False
+    try:
+        jax.distributed.initialize(**p, **kwargs)
+    except RuntimeError as e:
+        if "before" in str(e):
+            raise RuntimeError(
+                f"{ENV_COORDINATOR} is set but the XLA backend is already initialised: call "
+                "enac_jax.distributed.maybe_initialize() at program start, before anything uses "
+                "JAX (devices, arrays, Episode / Trainer)") from e
+        raise
+    return True
+
+
+def is_main_process() -> bool:
+    """True in process 0 (the one that writes metrics, logs and shared files)."""
+    return jax.process_index() == 0
+
+
+# --------------------------------------------------------------------------- mesh and shardings
+def make_mesh(axis_names: Sequence[str] = (BATCH,), devices=None) -> Mesh:
+    """A mesh of all devices (``jax.devices()``: every process's) along the first axis name.
+
+    Further axis names get size 1 (room for a seeds × configs axis).  Axis types are ``Auto``:
+    the partitioner places the collectives (explicit-sharding mode would reject the contraction
+    over the sharded batch axis in ΦᵀΦ without an ``out_sharding``).
+    """
+    names = tuple(axis_names)
+    if not names:
+        raise ValueError("make_mesh: at least one axis name")
+    devs = list(jax.devices() if devices is None else devices)
+    shape = (len(devs),) + (1,) * (len(names) - 1)
+    return jax.make_mesh(shape, names, axis_types=(AxisType.Auto,) * len(names), devices=devs)
+
+
+def n_devices(mesh: Mesh, axis: str = BATCH) -> int:
+    return int(mesh.shape[axis])
+
+
+def batch_sharding(mesh: Mesh, axis: str = BATCH) -> NamedSharding:
+    """Leading (batch) axis split over ``axis``, the rest of each array whole on each device."""
+    return NamedSharding(mesh, P(axis))
+
+
+def replicated_sharding(mesh: Mesh) -> NamedSharding:
+    """A full copy on every device of the mesh (θ, optimizer state, ENAC statistics)."""
+    return NamedSharding(mesh, P())
+
+
+def shard_batch(tree, mesh: Mesh, axis: str = BATCH):
+    """``jax.device_put`` of every leaf with the batch sharding (outside jit).
+
+    Multi-process: every process passes the same global value; each puts its own shards.
+    """
+    return jax.device_put(tree, batch_sharding(mesh, axis))
+
+
+def replicate(tree, mesh: Mesh):
+    """``jax.device_put`` of every leaf replicated over the mesh (outside jit)."""
+    return jax.device_put(tree, replicated_sharding(mesh))
+
+
+def constrain_batch(tree, mesh: Mesh, axis: str = BATCH):
+    """``jax.lax.with_sharding_constraint`` to the batch sharding (inside jit)."""
+    s = batch_sharding(mesh, axis)
+    return jax.tree_util.tree_map(lambda x: jax.lax.with_sharding_constraint(x, s), tree)
+
+
+def constrain_replicated(tree, mesh: Mesh):
+    """``jax.lax.with_sharding_constraint`` to replication (inside jit)."""
+    s = replicated_sharding(mesh)
+    return jax.tree_util.tree_map(lambda x: jax.lax.with_sharding_constraint(x, s), tree)
+
+
+def check_batch(n: int, mesh: Mesh, key: str = "enac.batch_size", axis: str = BATCH) -> None:
+    """ConfigError unless the batch ``n`` is a positive multiple of the mesh's batch-axis size."""
+    d = n_devices(mesh, axis)
+    if n < 1 or n % d:
+        lo = (n // d) * d
+        hint = f"{lo} or {lo + d}" if lo > 0 else f"{d}"
+        raise ConfigError(f"{key}: {n} rollouts per update do not divide over the {d} devices "
+                          f"of the mesh (use a multiple of {d}, e.g. {hint})")
+
+
+def padded_size(n: int, mesh: Mesh, axis: str = BATCH) -> int:
+    d = n_devices(mesh, axis)
+    return -(-n // d) * d
+
+
+def batch_map(fn: Callable, mesh: Mesh, *args, axis: str = BATCH, replicated=()):
+    """``jax.vmap(fn)(*args)`` with the leading axis partitioned over ``mesh[axis]``.
+
+    ``args`` are pytrees batched along their leading axis (size n); ``replicated`` a tuple of
+    pytrees passed whole to every device (θ) after the batched arguments:
+    ``fn(*batched_leaves_i, *replicated)``.  Inside a jit the outputs are batch-sharded global
+    arrays: a following reduction over the batch (``Φᵀ Φ``) is compiled as local partial sums and
+    one all-reduce.  n not a multiple of the device count: the inputs are padded by repeating the
+    first rows and the outputs cut back to n.
+
+    Inside a jit, ``fn`` must not close over traced values of the enclosing function (θ of the
+    update): pass them in ``replicated``.  A closed-over tracer keeps the outer (Auto) mesh in its
+    type and e.g. ``jnp.where`` inside the per-device (Manual) region then raises "Context mesh
+    ... should match the mesh of sharding".  Concrete constants (the MJX model) may be closed over.
+    """
+    leaves = jax.tree_util.tree_leaves(args)
+    if not leaves:
+        raise ValueError("batch_map: no batched argument")
+    n = int(leaves[0].shape[0])
+    n_pad = padded_size(n, mesh, axis)
+    if n_pad != n:
+        idx = jnp.arange(n_pad) % n
+        args = jax.tree_util.tree_map(lambda x: jnp.take(x, idx, axis=0), args)
+    args = constrain_batch(args, mesh, axis)
+    replicated = constrain_replicated(tuple(replicated), mesh)
+    nb = len(args)
+
+    def local(*a):
+        return jax.vmap(lambda *b: fn(*b, *a[nb:]), in_axes=(0,) * nb)(*a[:nb])
+
+    in_specs = (P(axis),) * nb + (P(),) * len(replicated)
+    out = jax.shard_map(local, mesh=mesh, in_specs=in_specs, out_specs=P(axis),
+                        check_vma=False)(*args, *replicated)
+    if n_pad != n:
+        out = jax.tree_util.tree_map(lambda x: x[:n], out)
+    return out
+
+
+def on_mesh(jitted: Callable, mesh: Mesh, static_argnames: Sequence[str] = ()):
+    """``jitted`` with its array arguments replicated over ``mesh`` first (``jax.device_put``).
+
+    A jit's cache key includes where its inputs live: a fresh state (uncommitted single-device
+    arrays) and the state an update returns (replicated on the mesh) would otherwise compile the
+    same program twice.  Arguments already replicated on the mesh pass through untouched; ``None``
+    and the ``static_argnames`` are left alone.  ``.lower`` and ``.jitted`` are kept.
+    """
+    rep = replicated_sharding(mesh)
+    static = frozenset(static_argnames)
+    try:
+        sig = inspect.signature(jitted)
+    except (TypeError, ValueError):
+        sig = None
+
+    names = list(sig.parameters) if sig is not None else []
+    put = lambda t: jax.device_put(t, rep)
+
+    def place(args, kwargs):
+        pos = names[:len(args)] + [None] * (len(args) - len(names))
+        a = tuple(x if n in static else put(x) for n, x in zip(pos, args))
+        return a, {n: x if n in static else put(x) for n, x in kwargs.items()}
+
+    @functools.wraps(jitted)
+    def call(*args, **kwargs):
+        a, k = place(args, kwargs)
+        return jitted(*a, **k)
+
+    def lower(*args, **kwargs):
+        a, k = place(args, kwargs)
+        return jitted.lower(*a, **k)
+
+    call.lower = lower
+    call.jitted = jitted
+    return call

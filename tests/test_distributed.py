@@ -1,0 +1,341 @@
+"""Rollouts sharded over devices (enac_jax.distributed, Trainer.rollouts): 1 device vs 4 CPU fake
+devices vs two jax.distributed processes give the same ENAC statistics and natural gradient.
+
+XLA flags are per process, so each case runs this file as a worker SUBPROCESS
+(``python tests/test_distributed.py WORKER OUT``) with ``XLA_FLAGS=--xla_force_host_platform_
+device_count=D``.  The rollout is a cheap stand-in episode (:class:`FakeEpisode`: ψ, R, episode
+stats and falls from the key and θ, a data-dependent while loop like MJX's solver), run through
+the real ``Trainer.rollouts`` / ``Trainer.update`` (ENAC update, ΦᵀΦ and ΦᵀR over the sharded
+batch in the same jit).  The MJX episode itself costs ~60–100 s of compile per device count on a
+2-core CPU; its 1-vs-4-device check runs with ``ENAC_DIST_MJX_TEST=1``.
+"""
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+HERE = Path(__file__).resolve()
+ROOT = HERE.parent.parent
+OVR = ["enac.batch_size=8", "enac.eps_kl=0.5", "enac.post_step_decay=0.5"]
+
+
+# --------------------------------------------------------------------------- worker side
+def _fake_episode_cls():
+    import jax
+    import jax.numpy as jnp
+
+    from enac_jax.env import EpisodeStats
+
+    class FakeEpisode:
+        """Stand-in for env.Episode with the same ``rollout`` signature and outputs."""
+        horizon = 7
+
+        def rollout(self, key, reward_fn, actor_apply=None, theta=None, sigma_fn=None,
+                    mode="stochastic", gamma=1.0, record=False, deviation=None):
+            K = theta.shape[0]
+            k1, k2, k3 = jax.random.split(key, 3)
+            eps = jax.random.normal(k1, (K,), jnp.float32)
+            x = 0.02 * jax.random.normal(k2, (2,), jnp.float32)
+            if deviation is not None:
+                x = x + 0.001 * jnp.sum(deviation[0])
+            u = actor_apply(theta, x)
+            # a vjp in θ through jnp.where, like env.rollout's ∇θ log π (with θ closed over
+            # instead of passed to shard_map this raised "Context mesh ... should match")
+            (g,) = jax.vjp(lambda th: 2.0 * jnp.tanh(th), theta)[1](eps)
+            g = jnp.where(eps[1] > -5.0, g, 0.0)
+            psi = eps * (1.0 + 0.1 * jnp.tanh(theta)) + 1e-3 * g
+            psi = psi if mode == "stochastic" else 0.0 * eps
+
+            def cond(c):                      # a key-dependent trip count (MJX solver-like)
+                i, z = c
+                return (jnp.abs(z) > 1e-3) & (i < 50)
+
+            _, z = jax.lax.while_loop(cond, lambda c: (c[0] + 1, 0.7 * c[1]),
+                                      (0, jax.random.uniform(k3, (), jnp.float32, 0.1, 1.0)))
+            r = reward_fn(x[0], x[1])
+            R = (jnp.dot(psi[:16], jnp.linspace(-1.0, 1.0, 16)) + r - jnp.sum(u ** 2) + z
+                 + gamma * 0.0)
+            fell = eps[0] > 1.8
+            o = jnp.ones((), jnp.float32)
+            st = EpisodeStats(n=7.0 * o, sx2=x[0] ** 2 * o, sy2=x[1] ** 2 * o, max_x=jnp.abs(x[0]),
+                              max_y=jnp.abs(x[1]), inside=o, qerr2=jnp.sum(u ** 2), verr2=z,
+                              ret=R, sig=o)
+            traj = {"dzmp": jnp.tile(x, (self.horizon, 1))} if record else None
+            return psi, R, st, fell, traj
+
+    return FakeEpisode
+
+
+def _trainer(overrides):
+    from enac_jax import config, train
+    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", overrides)
+    return train.Trainer(cfg, _fake_episode_cls()())
+
+
+def _run_updates(tr, n_updates=3, with_rollouts=True):
+    """θ, statistics, w and psi/R of a few ENAC updates (plain numpy, gathered)."""
+    import jax
+    from jax.experimental import multihost_utils as mh
+
+    from enac_jax import distributed
+
+    ts = tr.init_state()
+    out = {}
+    roll = distributed.on_mesh(
+        jax.jit(lambda th, k: tr.rollouts(th, jax.random.split(k)[1], tr.batch)[:2]), tr.mesh)
+    g = lambda x: np.asarray(mh.process_allgather(x, tiled=True))
+    for u in range(n_updates):
+        if with_rollouts:
+            psi, R = roll(ts.theta, ts.key)    # the rollouts of this update (same key split)
+            out.update({f"psi{u}": g(psi), f"R{u}": g(R)})
+        ts, m = tr.update(ts)
+        out.update({f"theta{u}": g(ts.theta),
+                    f"A{u}": g(ts.stats.A), f"b{u}": g(ts.stats.b), f"n{u}": g(ts.stats.n),
+                    f"w{u}": g(ts.w_ref), f"ret{u}": g(m["ret"]), f"fell{u}": g(m["fell"]),
+                    f"stepped{u}": g(m["stepped"])})
+    if with_rollouts:
+        out["psi_spec"] = str(psi.sharding.spec)
+        out["psi_ndev"] = len(psi.sharding.device_set)
+    return ts, out
+
+
+def _synthetic_stats(mesh, n=16, K=12):
+    """The helpers alone: batch_map of a ψ, R function over keys, stats_update in one jit."""
+    import jax
+    import jax.numpy as jnp
+
+    from enac_jax import distributed, enac
+
+    def one(k, theta):
+        psi = jax.random.normal(k, (K,)) * (1.0 + theta)
+        return psi, jnp.sum(psi[:3]) + 0.5
+
+    @jax.jit
+    def f(keys, theta):
+        psi, R = distributed.batch_map(one, mesh, keys, replicated=(theta,))
+        st = enac.stats_update(enac.stats_init(K), psi, R)
+        return st.A, st.b, st.n, jnp.sum(R)
+
+    keys = distributed.shard_batch(jax.random.split(jax.random.PRNGKey(7), n), mesh)
+    theta = distributed.replicate(jnp.linspace(0.0, 1.0, K), mesh)
+    comp = f.lower(keys, theta).compile().as_text()
+    return f(keys, theta), ("all-reduce" in comp)
+
+
+def worker_devices(out_path):
+    """One process, jax.devices() = D CPU devices (D from XLA_FLAGS)."""
+    import jax
+
+    from enac_jax import distributed
+    from enac_jax.config import ConfigError
+
+    D = jax.device_count()
+    tr = _trainer(OVR)
+    ts, res = _run_updates(tr)
+    res["D"] = D
+    res["update_all_reduce"] = "all-reduce" in tr.update.lower(ts).compile().as_text()
+    (A, b, n, sR), ar = _synthetic_stats(tr.mesh)
+    res.update(synA=np.asarray(A), synb=np.asarray(b), synn=np.asarray(n), synR=np.asarray(sR),
+               syn_all_reduce=ar)
+    # an evaluation batch that does not divide (n = 3; the traces use n = 1) is padded
+    st, fell, traj = tr.evaluate(ts.theta, jax.random.PRNGKey(3), mode="mean", record=True, n=3,
+                                 deviation=(np.ones(12, np.float32), np.zeros(12, np.float32)))
+    res.update(ev_ret=np.asarray(st.ret), ev_dzmp=np.asarray(traj["dzmp"]))
+    # sequential mode (one rollout per update) runs on any device count
+    trs = _trainer(["enac.mode=sequential", "enac.batch_size=1"])
+    _, rs = _run_updates(trs, 1, with_rollouts=False)
+    res.update(seq_A=rs["A0"], seq_theta=rs["theta0"])
+    # a training batch that does not divide over the devices: ConfigError (D > 1 only)
+    try:
+        _trainer(["enac.batch_size=6"])
+        res["indivisible"] = "no error"
+    except ConfigError as e:
+        res["indivisible"] = str(e)
+    assert distributed.is_main_process()
+    np.savez(out_path, **{k: np.asarray(v) for k, v in res.items()})
+
+
+def worker_multiprocess(out_path):
+    """One of two jax.distributed processes on localhost (env JAX_COORDINATOR_ADDRESS, ...)."""
+    from enac_jax import distributed
+    assert distributed.maybe_initialize(initialization_timeout=60)
+    import jax
+    import jax.numpy as jnp
+    from jax.sharding import PartitionSpec as P
+
+    mesh = distributed.make_mesh()
+    # psum over the batch axis: every device contributes its global index
+    nd = jax.device_count()
+    x = jax.make_array_from_callback((nd,), distributed.batch_sharding(mesh),
+                                     lambda idx: np.arange(nd, dtype=np.float32)[idx])
+    s = jax.jit(jax.shard_map(lambda v: jax.lax.psum(v, "batch"), mesh=mesh,
+                              in_specs=P("batch"), out_specs=P()))(x)
+    res = {"process": jax.process_index(), "count": jax.process_count(), "ndev": nd,
+           "local": jax.local_device_count(), "psum": float(np.asarray(s.addressable_data(0))[0]),
+           "main": distributed.is_main_process()}
+    (A, b, n, sR), _ = _synthetic_stats(mesh)
+    rep = lambda a: np.asarray(a.addressable_data(0))
+    res.update(synA=rep(A), synb=rep(b), synn=rep(n), synR=rep(sR))
+    tr = _trainer(OVR)
+    _, r = _run_updates(tr)
+    res.update(r)
+    np.savez(out_path, **{k: np.asarray(v) for k, v in res.items()})
+    jax.distributed.shutdown()
+
+
+# --------------------------------------------------------------------------- test side
+def _env(devices, **extra):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    env.update(XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}", JAX_PLATFORMS="cpu",
+               PYTHONPATH=str(ROOT) + os.pathsep + env.get("PYTHONPATH", ""), **extra)
+    return env
+
+
+def _spawn(worker, out, env):
+    return subprocess.Popen([sys.executable, str(HERE), worker, str(out)], env=env, cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _wait(p, timeout=240):
+    try:
+        log, _ = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        log, _ = p.communicate()
+        raise AssertionError(f"worker timed out:\n{log[-4000:]}")
+    assert p.returncode == 0, log[-4000:]
+
+
+def _load(path):
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """All four worker processes at once (1 device, 4 devices, two jax.distributed processes of
+    2 devices each): on 2 cores they share the CPU better than one after the other."""
+    d = tmp_path_factory.mktemp("dist")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    procs = {f"d{D}": _spawn("devices", d / f"d{D}.npz", _env(D)) for D in (1, 4)}
+    for i in range(2):
+        procs[f"p{i}"] = _spawn("multiprocess", d / f"p{i}.npz",
+                                _env(2, JAX_COORDINATOR_ADDRESS=f"127.0.0.1:{port}",
+                                     JAX_NUM_PROCESSES="2", JAX_PROCESS_ID=str(i)))
+    try:
+        for p in procs.values():
+            _wait(p)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    return {k: _load(d / f"{k}.npz") for k in procs}
+
+
+def _close(a, b, rtol=2e-5, atol=1e-5):
+    np.testing.assert_allclose(a, b, rtol=rtol, atol=atol * max(1.0, float(np.max(np.abs(b)))))
+
+
+def test_one_vs_four_devices_same_enac_statistics(runs):
+    r1, r4 = runs["d1"], runs["d4"]
+    assert int(r1["D"]) == 1 and int(r4["D"]) == 4
+    assert int(r4["psi_ndev"]) == 4 and str(r4["psi_spec"]) == "P('batch',)"
+    assert bool(r4["update_all_reduce"]) and bool(r4["syn_all_reduce"])
+    for u in range(3):
+        np.testing.assert_array_equal(r1[f"fell{u}"], r4[f"fell{u}"])
+        np.testing.assert_array_equal(r1[f"stepped{u}"], r4[f"stepped{u}"])
+        np.testing.assert_array_equal(r1[f"n{u}"], r4[f"n{u}"])
+        for k in ("psi", "R", "A", "b", "w", "theta", "ret"):
+            _close(r4[f"{k}{u}"], r1[f"{k}{u}"])
+    assert bool(np.any(r1["stepped0"])) and float(np.linalg.norm(r1["w0"])) > 0
+    for k in ("synA", "synb", "synn", "synR", "ev_ret", "ev_dzmp", "seq_A", "seq_theta"):
+        _close(r4[k], r1[k])
+
+
+def test_indivisible_training_batch_is_a_config_error(runs):
+    assert str(runs["d1"]["indivisible"]) == "no error"
+    msg = str(runs["d4"]["indivisible"])
+    assert "enac.batch_size" in msg and "4 devices" in msg and "8" in msg, msg
+
+
+def test_make_mesh_and_params_single_process():
+    import jax
+
+    from enac_jax import distributed
+    mesh = distributed.make_mesh(("batch", "seed"))
+    assert mesh.shape == {"batch": jax.device_count(), "seed": 1}
+    assert distributed.is_main_process()
+    assert distributed.distributed_params({}) is None
+    assert distributed.distributed_params({"JAX_COORDINATOR_ADDRESS": "h:1", "JAX_NUM_PROCESSES": "2",
+                                           "JAX_PROCESS_ID": "1"}) == dict(
+        coordinator_address="h:1", num_processes=2, process_id=1)
+    assert distributed.maybe_initialize({}) is False
+
+
+def test_two_process_jax_distributed_on_localhost(runs):
+    p0, p1 = runs["p0"], runs["p1"]
+    assert [int(p0["process"]), int(p1["process"])] == [0, 1]
+    assert bool(p0["main"]) and not bool(p1["main"])
+    for p in (p0, p1):
+        assert int(p["count"]) == 2 and int(p["ndev"]) == 4 and int(p["local"]) == 2
+        assert float(p["psum"]) == 0 + 1 + 2 + 3
+        assert int(p["psi_ndev"]) == 4
+    for k in ("synA", "synb", "synn", "synR", "A2", "b2", "w2", "theta2"):
+        np.testing.assert_array_equal(p0[k], p1[k])
+    # and the same as one process on one device (the full Trainer.update path)
+    r1 = runs["d1"]
+    for u in range(3):
+        for k in ("psi", "R", "A", "b", "w", "theta"):
+            _close(p0[f"{k}{u}"], r1[f"{k}{u}"])
+    # the synthetic batch of the one-device run used n=16 keys on a 1-device mesh
+    for k in ("synA", "synb", "synn", "synR"):
+        _close(p0[k], r1[k])
+
+
+def worker_mjx(out_path):
+    """Trainer.rollouts of the real MJX episode, batch 4 (opt-in: ENAC_DIST_MJX_TEST=1)."""
+    import time
+
+    import jax
+
+    from enac_jax import config, train
+    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", ["enac.batch_size=4"])
+    tr = train.Trainer(cfg)
+    t0 = time.time()
+    f = jax.jit(lambda th, k: tr.rollouts(th, k, 4)[:4])
+    psi, R, st, fell = f(tr.theta0, jax.random.PRNGKey(11))
+    jax.block_until_ready(psi)
+    np.savez(out_path, psi=np.asarray(psi), R=np.asarray(R), ret=np.asarray(st.ret),
+             fell=np.asarray(fell), ndev=len(psi.sharding.device_set), secs=time.time() - t0)
+
+
+def test_mjx_rollouts_one_vs_four_devices(tmp_path):
+    if os.environ.get("ENAC_DIST_MJX_TEST") != "1":
+        pytest.skip("MJX compile per device count ~60-100 s on CPU; set ENAC_DIST_MJX_TEST=1")
+    procs = {D: _spawn("mjx", tmp_path / f"m{D}.npz", _env(D)) for D in (1, 4)}
+    for p in procs.values():
+        _wait(p, timeout=600)
+    m1, m4 = (_load(tmp_path / f"m{D}.npz") for D in (1, 4))
+    assert int(m4["ndev"]) == 4
+    np.testing.assert_array_equal(m1["fell"], m4["fell"])
+    # float32 contact dynamics over 333 steps: the compiled program (batch 4 on one device, batch
+    # 1 per device on four) changes the rounding; 1-device batch 4 vs batch 1 differs as much
+    # (ψ by ~5e-3 of max|ψ| ≈ 25, R by ~1e-3 of 150) -- not a sharding error
+    _close(m4["psi"], m1["psi"], rtol=0.0, atol=1e-3)
+    for k in ("R", "ret"):
+        _close(m4[k], m1[k], rtol=1e-4, atol=1e-5)
+    print(json.dumps({k: float(np.max(np.abs(m4[k] - m1[k]))) for k in ("psi", "R", "ret")}),
+          f"secs 1 dev {float(m1['secs']):.0f}, 4 dev {float(m4['secs']):.0f}")
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(ROOT))
+    {"devices": worker_devices, "multiprocess": worker_multiprocess,
+     "mjx": worker_mjx}[sys.argv[1]](sys.argv[2])
