@@ -1,0 +1,662 @@
+"""Reliability (issue 7): interruptions, corrupted checkpoints, faults in rollouts, bad input, seeds.
+
+Runs use the quick config with the overrides test_train.py uses (``OVR``), so that every compiled
+program is a persistent-cache hit (tests/conftest.py's cache is handed to the subprocesses).
+
+* ``run_a`` -- the uninterrupted reference, trained in-process by ``train.train`` with the
+  ``update`` program the seed-1 trainer has already traced (train.seed is not part of the program;
+  a changed program would show up as a mismatch below, never as a silent pass); no trace files
+  or figures (they cost a trace and do not enter the comparison).
+* CLI subprocesses (``python -m enac_jax.cli train``), started in the background by a thread
+  (:class:`_Orchestra`) while the in-process tests compute:
+  ``b`` is SIGKILLed at a random moment after its first checkpoint appears (half of the seeds:
+  during the next checkpoint save), then ``--resume``d; ``c`` runs with
+  ``train.checkpoint_every=10`` (no checkpoint yet) and gets SIGINT right after its first metrics
+  row: the handler must write the checkpoint and exit with 130; then ``--resume --force`` with a
+  changed key that does not touch training (``train.eval_episodes``).
+
+Set ``ENAC_RELIABILITY_SEED`` to replay the SIGKILL moment of a failing run (it is printed in
+the assertion messages).
+"""
+from __future__ import annotations
+
+import copy
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from enac_jax import cli, config, env, train
+
+ROOT = Path(__file__).resolve().parent.parent
+OVR = ["enac.batch_size=2", "train.updates=3", "train.checkpoint_every=1", "enac.eps_kl=2.0"]
+TRAIN = ["train", "--config", "configs/quick.yaml", "--no-progress"] + sum((["--set", o] for o in OVR), [])
+KILL_WINDOW_S = 4.0           # the rest of the run after checkpoint 1: ~1 s of updates and saves, then traces and figures
+RUNS_TIMEOUT_S = 900.0
+
+
+# --------------------------------------------------------------------------- helpers
+def _rows(run, drop_wall=True):
+    p = Path(run) / "metrics.jsonl"
+    rows = [json.loads(l) for l in p.read_text().splitlines() if l.strip()] if p.exists() else []
+    if drop_wall:
+        for r in rows:
+            r.pop("wall_s", None)
+    return rows
+
+
+def _steps(run):
+    d = Path(run) / "checkpoints"
+    return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit()) if d.exists() else []
+
+
+def _saving(run):
+    """An Orbax save in progress: its '<step>.orbax-checkpoint-tmp-<time>' folder exists."""
+    d = Path(run) / "checkpoints"
+    try:
+        return any(".orbax-checkpoint-tmp" in p.name for p in d.iterdir())
+    except FileNotFoundError:
+        return False
+
+
+def _leaves_equal(a, b):
+    la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+    return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
+
+
+def _all_finite(tree):
+    return all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(tree)
+               if np.issubdtype(np.asarray(x).dtype, np.inexact))
+
+
+def _subprocess_env():
+    e = dict(os.environ)
+    cache = jax.config.jax_compilation_cache_dir
+    if cache:   # share tests/conftest.py's persistent XLA cache with the CLI processes
+        e["JAX_COMPILATION_CACHE_DIR"] = str(cache)
+        e["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = str(jax.config.jax_persistent_cache_min_compile_time_secs)
+        e["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = str(jax.config.jax_persistent_cache_min_entry_size_bytes)
+    return e
+
+
+def _snapshot(folder):
+    return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in Path(folder).rglob("*")}
+
+
+def _one_line(err):
+    lines = [l for l in err.strip().splitlines() if l.strip() and not l.startswith("Failed to import")]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+# --------------------------------------------------------------------------- background CLI runs
+class _Proc:
+    def __init__(self, name, args, logs):
+        self.name, self.args, self.log = name, args, logs / f"{name}.log"
+        self._fh = open(self.log, "w")
+        self.p = subprocess.Popen([sys.executable, "-m", "enac_jax.cli", *args], cwd=ROOT,
+                                  env=_subprocess_env(), stdout=self._fh, stderr=subprocess.STDOUT)
+        self.t0, self.t1 = time.time(), None
+
+    def done(self):
+        if self.p.poll() is not None and self.t1 is None:
+            self.t1 = time.time()
+            self._fh.close()
+        return self.p.returncode is not None
+
+    @property
+    def rc(self):
+        return self.p.returncode
+
+    def text(self):
+        return self.log.read_text()
+
+    def describe(self):
+        return f"{self.name}: rc={self.rc}, {((self.t1 or time.time()) - self.t0):.0f} s\n{self.text()[-3000:]}"
+
+
+class _Orchestra(threading.Thread):
+    def __init__(self, base: Path):
+        super().__init__(daemon=True)
+        self.base = base
+        self.b, self.c = base / "b", base / "c"
+        self.seed = int(os.environ.get("ENAC_RELIABILITY_SEED", time.time_ns() % 2 ** 31))
+        rng = random.Random(self.seed)
+        # "time": SIGKILL at a uniform moment in [0, KILL_WINDOW_S] after the first checkpoint
+        # (an update, a save, the final traces and figures, or after the end); "save": at the
+        # first checkpoint save seen in progress after the first checkpoint (else at the moment)
+        self.kill_mode = rng.choice(["time", "save"])
+        self.kill_delay = rng.uniform(0.0, KILL_WINDOW_S)
+        self.procs: dict[str, _Proc] = {}
+        self.info: dict = {"seed": self.seed, "kill_mode": self.kill_mode,
+                           "kill_delay_s": round(self.kill_delay, 2)}
+        self.error = None
+
+    def _start(self, name, args):
+        self.procs[name] = _Proc(name, args, self.base)
+
+    def run(self):
+        try:
+            self._run()
+        except BaseException as e:  # reported by the `runs` fixture
+            self.error = e
+
+    def _run(self):
+        P = self.procs
+        self._start("b", TRAIN + ["--out", str(self.b)])
+        self._start("c", TRAIN + ["--out", str(self.c), "--set", "train.checkpoint_every=10"])
+        kill_at = sigint_sent = None
+        t_end = time.time() + RUNS_TIMEOUT_S
+        while time.time() < t_end:
+            now = time.time()
+            b = P["b"]
+            if kill_at is None and _steps(self.b):
+                kill_at = now + (self.kill_delay if self.kill_mode == "time" else 3 * KILL_WINDOW_S)
+                self.info["b_steps_at_first_checkpoint"] = _steps(self.b)
+                t_first = now
+            saving = kill_at is not None and self.kill_mode == "save" and _saving(self.b)
+            if kill_at is not None and (now >= kill_at or saving) and "b_killed" not in self.info:
+                self.info["b_kill_point"] = ("during a checkpoint save" if saving else
+                                             f"{now - t_first:.1f} s after the first checkpoint")
+                self.info["b_killed"] = not b.done()
+                if not b.done():
+                    b.p.send_signal(signal.SIGKILL)
+                    b.p.wait()
+                b.done()
+                self.info["b_steps_at_kill"] = _steps(self.b)
+                self.info["b_rows_at_kill"] = _rows(self.b)
+            if b.done() and "b_resume" not in P:
+                self.info.setdefault("b_steps_at_kill", _steps(self.b))
+                self.info.setdefault("b_rows_at_kill", _rows(self.b))
+                self.info.setdefault("b_killed", False)
+                self._start("b_resume", ["train", "--resume", str(self.b), "--no-progress"])
+            c = P["c"]
+            if sigint_sent is None and not c.done() and _rows(self.c):
+                c.p.send_signal(signal.SIGINT)
+                sigint_sent = now
+            if c.done() and "c_resume" not in P:
+                self.info["c_steps_at_exit"] = _steps(self.c)
+                self.info["c_rows_at_exit"] = _rows(self.c)
+                self._start("c_resume", ["train", "--resume", str(self.c), "--force", "--set",
+                                         "train.eval_episodes=2", "--no-progress"])
+            if all(n in P and P[n].done() for n in ("b_resume", "c_resume")):
+                self.info["wall_s"] = {n: round(p.t1 - p.t0, 1) for n, p in P.items()}
+                return
+            time.sleep(0.02)
+        raise TimeoutError(f"CLI runs not done after {RUNS_TIMEOUT_S} s: " +
+                           "; ".join(p.describe() for p in P.values()))
+
+    def stop(self):
+        for p in self.procs.values():     # only the processes this module started
+            if p.p.poll() is None:
+                p.p.kill()
+                p.p.wait()
+            p.done()
+
+
+@pytest.fixture(scope="module")
+def orchestra(tmp_path_factory):
+    o = _Orchestra(tmp_path_factory.mktemp("cli_runs"))
+    o.start()
+    yield o
+    o.stop()
+
+
+@pytest.fixture(scope="module")
+def overlap(request):
+    """Start the background CLI runs now (so they overlap this in-process test) when a test of
+    this session will need them."""
+    if any("orchestra" in getattr(it, "fixturenames", ()) for it in request.session.items):
+        request.getfixturevalue("orchestra")
+
+
+@pytest.fixture(scope="module")
+def runs(orchestra):
+    orchestra.join(RUNS_TIMEOUT_S + 60)
+    if orchestra.error is not None:
+        raise orchestra.error
+    assert not orchestra.is_alive(), "background CLI runs did not finish"
+    return orchestra
+
+
+@pytest.fixture(scope="module")
+def trainer1():
+    """A Trainer of the same config with train.seed=1 (an Episode and a TrainState template)."""
+    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR + ["train.seed=1"])
+    return train.Trainer(cfg)
+
+
+def _train_in_process(trainer, cfg, out, **kw):
+    """train.train with ``trainer`` (its jitted update already traced); no trace files, no figures."""
+    from enac_jax import plots
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(train, "Trainer", lambda c, episode=None: trainer)
+        mp.setattr(train, "_save_traces", lambda *a, **k: None)
+        mp.setattr(plots, "plot_run", lambda run: [])
+        return train.train(cfg, out, progress=False, **kw)
+
+
+@pytest.fixture(scope="module")
+def run_a(trainer1, tmp_path_factory):
+    """The uninterrupted reference run (seed 0), in-process, sharing trainer1's update program."""
+    cfg0 = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR)
+    t0 = train.Trainer(cfg0)
+    t0.update = trainer1.update
+    return _train_in_process(t0, cfg0, tmp_path_factory.mktemp("inproc") / "a")
+
+
+# --------------------------------------------------------------------------- faults in rollouts
+@pytest.fixture(scope="module")
+def injected(trainer1):
+    """ONE jitted program: a batch of 4 two-step episodes from the reset state -- 0 normal,
+    1 qpos all NaN, 2 a NaN compensation torque (the physics blows up from a finite state),
+    3 base below fall.min_base_height -- then Trainer._update on injected batches built from
+    them: rows [0, 2] (half fell: masked, update proceeds), then all four rows (3/4: skipped)."""
+    tr = trainer1
+    ep, cfg = tr.ep, tr.cfg
+    low = cfg.fall.min_base_height - 0.05
+
+    def stats_of(outs):        # per-episode sums over the live steps, as Episode.rollout keeps
+        live = outs["live"]
+        z = lambda x: jnp.sum(jnp.where(live, x, 0.0), axis=-1)
+        dz = outs["dzmp"]
+        return env.EpisodeStats(
+            n=z(jnp.ones_like(dz[..., 0])), sx2=z(dz[..., 0] ** 2), sy2=z(dz[..., 1] ** 2),
+            max_x=jnp.max(jnp.abs(dz[..., 0]), -1), max_y=jnp.max(jnp.abs(dz[..., 1]), -1),
+            inside=jnp.sum(outs["inside"], -1).astype(jnp.float32),
+            qerr2=z(jnp.mean(outs["qerr_leg"] ** 2, -1)), verr2=z(jnp.mean(outs["verr_leg"] ** 2, -1)),
+            ret=jnp.sum(outs["r"], -1), sig=z(jnp.ones_like(dz[..., 0])))
+
+    def program(ts, key):
+        s = ep.reset(key)
+        q = s.d.qpos
+        qpos = jnp.stack([q, jnp.full_like(q, jnp.nan), q, q.at[2].set(low)])
+        batch = jax.tree_util.tree_map(lambda x: jnp.stack([x] * 4), s)
+        batch = batch.replace(d=batch.d.replace(qpos=qpos))
+        u = jnp.zeros((4, 6), jnp.float32).at[2].set(jnp.nan)
+
+        def episode(s0, u0):
+            def body(si, _):
+                ns, out = ep.step(si, u0, tr.reward_fn)
+                return ns, (ns, out)
+            return jax.lax.scan(body, s0, None, length=2)[1]
+
+        states, outs = jax.vmap(episode)(batch, u)
+        kp, kr = jax.random.split(key)
+        psi = jax.random.normal(kp, (4, tr.K), jnp.float32)
+        R = jnp.sum(outs["r"], -1) + jax.random.normal(kr, (4,), jnp.float32)
+        psi, R = psi.at[1].set(jnp.nan), R.at[1].set(jnp.nan)     # the NaN episode's ψ, R
+        st, fell = stats_of(outs), states.fell[:, -1]
+
+        def update_on(rows, ts):
+            t = copy.copy(tr)
+            pick = lambda x: x[np.asarray(rows)]
+            t.rollouts = lambda theta, key, n, **kw: (pick(psi), pick(R),
+                                                      jax.tree_util.tree_map(pick, st), pick(fell), None)
+            return t._update(ts)
+
+        ts1, m1 = update_on([0, 2], ts)
+        ts2, m2 = update_on([0, 1, 2, 3], ts1)
+        return s, states, outs, ts1, m1, ts2, m2
+
+    ts0 = tr.init_state()
+    s, states, outs, ts1, m1, ts2, m2 = jax.device_get(jax.jit(program)(ts0, jax.random.PRNGKey(3)))
+    return dict(s=s, states=states, outs=outs, ts0=jax.device_get(ts0), ts1=ts1, m1=m1, ts2=ts2, m2=m2,
+                low=low)
+
+
+def test_nan_and_fall_set_done_and_never_leak(overlap, injected):
+    st, outs, s = injected["states"], injected["outs"], injected["s"]
+    fell, done = np.asarray(st.fell), np.asarray(st.done)
+    np.testing.assert_array_equal(fell, [[False, False], [True, True], [True, True], [True, True]])
+    np.testing.assert_array_equal(done, fell)
+    np.testing.assert_array_equal(np.asarray(st.k), [[1, 2]] * 4)
+    live = np.asarray(outs["live"])
+    np.testing.assert_array_equal(live, ~fell)
+    # what the rollout feeds into ψ, R, the statistics and the next ACTOR input: finite, masked
+    for k in ("r", "dzmp", "inside", "live"):
+        assert np.all(np.isfinite(np.asarray(outs[k], float))), k
+    for k in ("F", "dzmp", "r"):
+        assert np.all(np.isfinite(np.asarray(getattr(st, k)))), k
+    for i in (1, 2, 3):
+        assert np.all(np.asarray(outs["r"])[i] == 0) and np.all(np.asarray(outs["dzmp"])[i] == 0)
+        assert not np.any(np.asarray(outs["inside"])[i])
+    # a blow-up from a finite state (2) and a fall (3): the state is frozen at its last finite
+    # value, both steps, and every output is finite (but the NaN torque command itself)
+    qpos = np.asarray(st.d.qpos)
+    np.testing.assert_array_equal(qpos[2, 0], np.asarray(s.d.qpos))
+    np.testing.assert_array_equal(qpos[2, 1], qpos[2, 0])
+    np.testing.assert_array_equal(qpos[3, 1], qpos[3, 0])
+    assert qpos[3, 0, 2] == pytest.approx(injected["low"])
+    for i in (0, 2, 3):
+        assert _all_finite(jax.tree_util.tree_map(lambda x: np.asarray(x)[i], st.d)), i
+        for k, v in outs.items():
+            if not (i == 2 and k == "tau_comp"):
+                assert np.all(np.isfinite(np.asarray(v, float)[i])), (i, k)
+
+
+def test_injected_faults_masked_out_of_enac(injected, trainer1):
+    ts0, ts1, m1, ts2, m2 = (injected[k] for k in ("ts0", "ts1", "m1", "ts2", "m2"))
+    # rows [0, 2]: the blown-up rollout is masked, counted, and the update proceeds on the other
+    assert int(m1["fell"]) == 1 and float(m1["fall_fraction"]) == 0.5 and not bool(m1["skipped"])
+    assert bool(m1["stepped"])
+    assert not np.array_equal(np.asarray(ts1.theta), np.asarray(ts0.theta))
+    # exactly one rollout entered the statistics (n = 1, scaled by post_step_decay after the step)
+    assert float(ts1.stats.n) == pytest.approx(trainer1.cfg.enac.post_step_decay * 1.0)
+    # all four rows: 3 of 4 fell or went NaN > max_fall_fraction: skipped, counted
+    assert int(m2["fell"]) == 3 and float(m2["fall_fraction"]) == 0.75 and bool(m2["skipped"])
+    for ts in (ts1, ts2):
+        assert _all_finite((ts.theta, ts.opt_state, ts.stats, ts.w_ref))
+    for m in (m1, m2):
+        assert all(np.isfinite(float(v)) for v in m.values()), m
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "library bug, enac_jax/train.py Trainer._update: a skipped update (fall_fraction > "
+    "enac.max_fall_fraction) only zeroes the mask ('mask = ok & ~skip') and still takes "
+    "'theta=res.theta' from enac.enac_update, which steps on the statistics carried from earlier "
+    "updates (post_step_decay > 0, quick.yaml: 0.9; n > 0, gate open), so θ changes although "
+    "metrics say skipped and stderr says 'θ kept'"))
+def test_skipped_update_keeps_theta(injected):
+    ts1, ts2, m2 = injected["ts1"], injected["ts2"], injected["m2"]
+    assert bool(m2["skipped"])
+    np.testing.assert_array_equal(np.asarray(ts2.theta), np.asarray(ts1.theta))
+    assert _leaves_equal(ts2.opt_state, ts1.opt_state)
+
+
+# --------------------------------------------------------------------------- bad input (in-process CLI)
+_LEGS = ("hip_yaw", "hip_roll", "hip_pitch", "knee", "ankle_pitch", "ankle_roll")
+_AXES = ("0 0 1", "1 0 0", "0 1 0", "0 1 0", "0 1 0", "1 0 0")
+
+
+def _legged_mjcf_without_sole_points():
+    legs, acts = [], []
+    for side, y in (("right", -0.05), ("left", 0.05)):
+        xml = (f'<body name="{side}_foot" pos="0 0 -0.05"><joint name="{side}_ankle_roll" axis="1 0 0"/>'
+               f'<geom type="box" size="0.07 0.04 0.01" mass="0.2"/><site name="{side}_sole" pos="0 0 -0.01"/></body>')
+        for j, ax in reversed(list(zip(_LEGS[:-1], _AXES[:-1]))):
+            xml = (f'<body name="{side}_{j}_link" pos="0 0 -0.05"><joint name="{side}_{j}" axis="{ax}"/>'
+                   f'<geom type="capsule" fromto="0 0 0 0 0 -0.05" size="0.01" mass="0.1"/>{xml}</body>')
+        legs.append(xml.replace('pos="0 0 -0.05"', f'pos="0 {y} -0.1"', 1))
+        acts += [f'<motor joint="{side}_{j}" ctrlrange="-10 10" ctrllimited="true"/>' for j in _LEGS]
+    return ('<mujoco model="no_sole_points"><worldbody><geom name="floor" type="plane" size="3 3 0.1"/>'
+            '<body name="base" pos="0 0 0.5"><freejoint name="root"/><geom type="box" size="0.1 0.08 0.1" mass="4"/>'
+            + "".join(legs) + "</body></worldbody><actuator>" + "".join(acts) + "</actuator></mujoco>")
+
+
+_BARE_MJCF = ('<mujoco model="bare"><worldbody><body name="base" pos="0 0 0.5"><freejoint/>'
+              '<geom type="sphere" size="0.1" mass="1"/></body></worldbody></mujoco>')
+
+
+@pytest.mark.parametrize("xml,expect", [
+    (_legged_mjcf_without_sole_points(), "sole sensing point 'right_F1' not found"),
+    (_BARE_MJCF, "'right_hip_pitch' is not an actuated joint"),
+], ids=["legs_no_sole_points", "bare_free_body"])
+def test_mjcf_without_sole_points_exit_2_nothing_written(overlap, tmp_path, capsys, xml, expect):
+    model = tmp_path / "robot.xml"
+    model.write_text(xml)
+    out = tmp_path / "run"
+    rc = cli.main(TRAIN[:1] + ["--out", str(out)] + TRAIN[1:] + ["--set", f"model.path={model}"])
+    line = _one_line(capsys.readouterr().err)
+    assert rc == 2, line
+    assert expect in line and str(model) in line, line
+    assert not out.exists()
+
+
+def test_output_folder_not_writable_chmod(overlap, tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        if os.access(ro, os.W_OK):
+            pytest.skip("running as root: a 0o500 folder is still writable (see the simulated test)")
+        for out, what in ((ro / "run", "parent not writable"), (ro, "not writable")):
+            rc = cli.main(TRAIN[:1] + ["--out", str(out)] + TRAIN[1:])
+            line = _one_line(capsys.readouterr().err)
+            assert rc == 2 and what in line and str(out) in line, line
+        assert list(ro.iterdir()) == []
+    finally:
+        ro.chmod(0o700)
+
+
+def test_output_folder_not_writable_simulated(overlap, tmp_path, capsys, monkeypatch):
+    """The same refusal where the test cannot take write permission away (root): os.access, the
+    check enac_jax.train.check_out_dir makes before touching anything, reports the folder read-only."""
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    real = os.access
+    monkeypatch.setattr(train.os, "access", lambda p, mode, **kw: (
+        False if (mode & os.W_OK and Path(p).resolve().is_relative_to(ro.resolve())) else real(p, mode, **kw)))
+    for out, what in ((ro / "run", "parent not writable"), (ro, "not writable")):
+        rc = cli.main(TRAIN[:1] + ["--out", str(out)] + TRAIN[1:])
+        line = _one_line(capsys.readouterr().err)
+        assert rc == 2 and what in line and str(out) in line, line
+    assert list(ro.iterdir()) == []
+
+
+# --------------------------------------------------------------------------- seeds
+@pytest.fixture(scope="module")
+def seed1_update(trainer1):
+    ts0 = trainer1.init_state()
+    ts1, m = trainer1.update(ts0)
+    return jax.device_get((ts0, ts1, m))
+
+
+def test_seed1_first_update_is_finite(overlap, seed1_update):
+    ts0, ts1, m = seed1_update
+    assert _all_finite((ts1.theta, ts1.stats, ts1.opt_state)) and np.isfinite(float(m["ret"]))
+
+
+def test_different_seed_gives_different_rollouts(run_a, seed1_update):
+    ts0, ts1, m = seed1_update
+    row0 = _rows(run_a)[0]
+    ta1, _ = train.restore_state(run_a, ts0, step=1)
+    assert float(m["ret"]) != row0["ret"]
+    assert float(m["zmp_rms_mm"]) != row0["zmp_rms_mm"]
+    assert not np.array_equal(np.asarray(ts1.theta), np.asarray(ta1.theta))
+    assert not np.array_equal(np.asarray(ts0.key), np.asarray(ta1.key))
+
+
+# --------------------------------------------------------------------------- corrupted checkpoints
+def _data_files(step_dir):
+    return sorted((p for p in (step_dir / "default").rglob("*") if p.is_file() and p.parent.name == "d"),
+                  key=lambda p: p.stat().st_size)
+
+
+def _truncate(p, frac=0.5):
+    b = p.read_bytes()
+    p.write_bytes(b[:int(len(b) * frac)])
+
+
+CORRUPTIONS = {
+    "truncate_largest_data_file": lambda d: _truncate(_data_files(d)[-1]),
+    "empty_largest_data_file": lambda d: _truncate(_data_files(d)[-1], 0.0),
+    "delete_a_data_file": lambda d: _data_files(d)[-1].unlink(),
+    "delete_item_metadata": lambda d: (d / "default" / "_METADATA").unlink(),
+    "delete_manifest": lambda d: (d / "default" / "manifest.ocdbt").unlink(),
+}
+
+
+@pytest.fixture
+def run_copy(run_a, tmp_path):
+    dst = tmp_path / "run"
+    shutil.copytree(run_a, dst)
+    return dst
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")   # Orbax's event loop
+@pytest.mark.parametrize("how", sorted(CORRUPTIONS))
+def test_corrupt_latest_checkpoint_falls_back_with_warning(run_copy, trainer1, capfd, how):
+    tmpl = trainer1.init_state()
+    good2, _ = train.restore_state(run_copy, tmpl, step=2)
+    capfd.readouterr()
+    CORRUPTIONS[how](run_copy / "checkpoints" / "3")
+    ts, step = train.restore_state(run_copy, tmpl)
+    err = capfd.readouterr().err
+    assert step == 2, err
+    assert "warning: checkpoint 3 unreadable" in err, err
+    assert _leaves_equal(ts, good2)
+
+
+def test_leftover_tmp_dir_of_a_killed_save_is_ignored(run_copy, trainer1):
+    """What a SIGKILL during an Orbax save leaves behind: a partial '<step>.orbax-checkpoint-tmp-*'."""
+    tmpl = trainer1.init_state()
+    good3, _ = train.restore_state(run_copy, tmpl)
+    tmp = run_copy / "checkpoints" / "4.orbax-checkpoint-tmp-1700000000000000"
+    shutil.copytree(run_copy / "checkpoints" / "3", tmp)
+    _truncate(_data_files(tmp)[-1])
+    (tmp / "commit_success.txt").unlink(missing_ok=True)
+    ts, step = train.restore_state(run_copy, tmpl)
+    assert step == 3 and _leaves_equal(ts, good3)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "library bug, enac_jax/train.py restore_state: one CheckpointManager is reused for the "
+    "fallback loop; after a failed restore of a step whose item folder is missing, every older "
+    "step fails too ('Must provide `args` of type `Composite` when dealing with multiple "
+    "checkpointable objects'), so it returns (None, None): --resume restarts from update 0 and "
+    "empties metrics.jsonl, load_run says 'no readable checkpoint' (a fresh manager restores step 2)"))
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+@pytest.mark.parametrize("how", ["delete_item_folder", "empty_step_folder"])
+def test_corrupt_latest_step_folder_falls_back(run_copy, trainer1, capfd, how):
+    d = run_copy / "checkpoints" / "3"
+    tmpl = trainer1.init_state()
+    good2, _ = train.restore_state(run_copy, tmpl, step=2)
+    if how == "delete_item_folder":
+        shutil.rmtree(d / "default")
+    else:
+        shutil.rmtree(d)
+        d.mkdir()
+    ts, step = train.restore_state(run_copy, tmpl)
+    assert step == 2 and _leaves_equal(ts, good2), capfd.readouterr().err
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "not handled, enac_jax/train.py restore_state/_save: checkpoints carry no checksum of the "
+    "state; Orbax/OCDBT restores a flipped byte in the array data (here stats.A) silently, "
+    "no warning, no fallback"))
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_bit_flip_in_latest_checkpoint_is_detected(run_copy, trainer1, capfd):
+    tmpl = trainer1.init_state()
+    good3, _ = train.restore_state(run_copy, tmpl)
+    p = _data_files(run_copy / "checkpoints" / "3")[-1]      # the largest array-data file
+    b = bytearray(p.read_bytes())
+    b[len(b) // 2] ^= 0x40
+    p.write_bytes(bytes(b))
+    capfd.readouterr()
+    ts, step = train.restore_state(run_copy, tmpl)
+    err = capfd.readouterr().err
+    if step != 3 or "warning" in err:
+        return                                         # detected: the fix this test waits for
+    if _leaves_equal(ts, good3):
+        pytest.skip("the flipped byte did not change the restored state")
+    pytest.fail(f"a corrupted state was restored from checkpoint {step} without a warning")
+
+
+# --------------------------------------------------------------------------- interruptions
+@pytest.mark.xfail(strict=True, reason=(
+    "library bug, enac_jax/train.py train(): the loop sets 'ts = new_ts' before the row of that "
+    "update is written; a SIGINT landing in between makes the KeyboardInterrupt handler save "
+    "checkpoint u+1 ('done = int(ts.update)') while metrics.jsonl ends at row u-1, and --resume "
+    "then continues from u+1: row u is missing for good"))
+def test_sigint_between_state_advance_and_row_write_loses_no_row(trainer1, tmp_path):
+    out = tmp_path / "run"
+    real = json.dumps
+    hit = []
+
+    def dumps(obj, *a, **k):    # SIGINT arriving right there (the handler raises KeyboardInterrupt)
+        if isinstance(obj, dict) and "ret" in obj and obj.get("update") == 1 and not hit:
+            hit.append(1)
+            raise KeyboardInterrupt
+        return real(obj, *a, **k)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(json, "dumps", dumps)
+        with pytest.raises(KeyboardInterrupt):
+            _train_in_process(trainer1, trainer1.cfg, out)
+    saved, rows = _steps(out), [r["update"] for r in _rows(out)]
+    _train_in_process(trainer1, trainer1.cfg, out, resume=True)
+    got = [r["update"] for r in _rows(out)]
+    assert got == [0, 1, 2], f"checkpoints {saved} and rows {rows} at the interrupt; after --resume rows {got}"
+
+
+def test_sigkill_at_random_point_then_resume_equals_uninterrupted(runs, run_a):
+    P, info = runs.procs, runs.info
+    msg = f"{info}\n{P['b'].describe()}\n{P['b_resume'].describe()}"
+    assert P["b"].rc in (0, -signal.SIGKILL), msg
+    assert P["b_resume"].rc == 0, msg
+    assert 1 in info["b_steps_at_kill"], msg
+    rows_a, rows_b = _rows(run_a), _rows(runs.b)
+    assert [r["update"] for r in rows_b] == [0, 1, 2], msg        # no duplicated or missing rows
+    assert rows_b == rows_a, msg
+    _, _, tb = train.load_run(runs.b)
+    ta, _ = train.restore_state(run_a, tb)
+    np.testing.assert_array_equal(np.asarray(tb.theta), np.asarray(ta.theta), err_msg=msg)
+    assert _leaves_equal(tb, ta), msg                              # optimizer state, statistics, key
+    assert _steps(runs.b) == [1, 2, 3] and (runs.b / "traces_last.npz").exists(), msg
+
+
+def test_sigint_saves_checkpoint_exits_130_and_resumes(runs, run_a, trainer1):
+    P, info = runs.procs, runs.info
+    msg = f"{info}\n{P['c'].describe()}\n{P['c_resume'].describe()}"
+    assert P["c"].rc == 130, msg
+    assert "Traceback" not in P["c"].text(), msg
+    # checkpoint_every=10: the only checkpoint when it stopped is the one the handler wrote,
+    # at the last update whose row is in metrics.jsonl
+    k = len(info["c_rows_at_exit"])
+    assert k >= 1 and info["c_steps_at_exit"] == [k], msg
+    assert f"interrupted: checkpoint at update {k}; continue with --resume" in P["c"].text(), msg
+    assert P["c_resume"].rc == 0, msg
+    assert _rows(runs.c) == _rows(run_a), msg
+    tc, step = train.restore_state(runs.c, trainer1.init_state())
+    ta, _ = train.restore_state(run_a, trainer1.init_state())
+    assert step == 3
+    assert _leaves_equal(tc, ta), msg
+
+
+def test_resume_with_changed_key_refuses_listing_it_force_proceeds(runs, capsys):
+    before = _snapshot(runs.b)
+    rc = cli.main(["train", "--resume", str(runs.b), "--no-progress", "--set", "gait.speed=0.5",
+                   "--set", "enac.gamma=0.99"])
+    line = _one_line(capsys.readouterr().err)
+    assert rc == 2, line
+    assert "gait.speed" in line and "enac.gamma" in line and "--force" in line, line
+    assert _snapshot(runs.b) == before                           # nothing touched
+    # --force with a changed key proceeds (run c was resumed that way, to the same result)
+    c = runs.procs["c_resume"]
+    assert c.rc == 0 and "config differs" not in c.text(), c.describe()
+    assert "train.eval_episodes=2" in c.args
+
+
+# --------------------------------------------------------------------------- reproducibility
+def test_same_seed_reproducible_and_run_info(runs, run_a):
+    rows_a = _rows(run_a)
+    info = runs.info
+    # b and c are separate CLI processes started from scratch: what they wrote before they were
+    # stopped, and their files after resuming, equal the in-process run a's, bit for bit
+    assert info["c_rows_at_exit"] == rows_a[:len(info["c_rows_at_exit"])]
+    assert info["b_rows_at_kill"] == rows_a[:len(info["b_rows_at_kill"])]
+    assert _rows(runs.b) == rows_a == _rows(runs.c)
+    assert len(rows_a) == 3
+    print("CLI runs:", json.dumps({k: v for k, v in info.items() if "rows" not in k}))
+    metas = [json.loads((run / train.MARKER).read_text()) for run in (run_a, runs.b, runs.c)]
+    for run, meta in zip((run_a, runs.b, runs.c), metas):
+        assert meta["seed"] == 0
+        for pkg in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "orbax-checkpoint", "numpy", "optax", "flax"):
+            assert meta["versions"].get(pkg), (pkg, meta)
+        assert meta["device"] and meta["platform"] == jax.default_backend() and meta["python"]
+        assert config.load(run / "config.yaml").train.seed == 0
+    same = lambda m: {k: m[k] for k in ("seed", "versions", "device", "platform", "python")}
+    assert same(metas[0]) == same(metas[1]) == same(metas[2])
