@@ -35,6 +35,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from ..enac import _all_finite as _finite
+
 __all__ = ["CmaesState", "cmaes_init", "cmaes_sample", "cmaes_update", "default_population_size",
            "evosax_version"]
 
@@ -132,13 +134,6 @@ def cmaes_sample(state: CmaesState, key, n: int):
     return thetas
 
 
-def _finite(tree):
-    ok = jnp.asarray(True)
-    for leaf in jax.tree_util.tree_leaves(tree):
-        leaf = jnp.asarray(leaf)
-        if jnp.issubdtype(leaf.dtype, jnp.inexact):
-            ok = ok & jnp.all(jnp.isfinite(leaf))
-    return ok
 
 
 def cmaes_update(state: CmaesState, thetas, returns, mask=None) -> CmaesState:

@@ -30,6 +30,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from ..enac import _all_finite
+
 __all__ = [
     "optimal_baseline",
     "reinforce_gradient",
@@ -124,13 +126,6 @@ class ReinforceUpdate(NamedTuple):
     stepped: jax.Array
 
 
-def _all_finite(tree):
-    ok = jnp.asarray(True)
-    for leaf in jax.tree_util.tree_leaves(tree):
-        leaf = jnp.asarray(leaf)
-        if jnp.issubdtype(leaf.dtype, jnp.inexact):
-            ok = ok & jnp.all(jnp.isfinite(leaf))
-    return ok
 
 
 def reinforce_update(theta, opt_state, psi, returns, mask=None, *,
