@@ -127,10 +127,31 @@ def contact_jacobian(spec: RobotSpec, mx, d, in_contact):
     return jnp.concatenate(rows, axis=0)
 
 
+def stance_torque(spec: RobotSpec, mx, d, b, stance: int):
+    """The projected form for one rigid stance sole, in closed form (no projector, no 36×36 solve).
+
+    With one sole's 6-row Jacobian Jc = [Jb Jj] (Jb: the 6 base columns, always invertible for a
+    free base), Sᵀτ + Jcᵀλ = Ĥa* + ĥ = b has the unique solution λ = Jb⁻ᵀ b_base,
+    τ = b_joints − Jjᵀλ: the constraint-consistent inverse dynamics of the ``projected`` form,
+    which reaches the same τ through P = I − Jc⁺Jc and (S P Sᵀ) τ = S P b (up to its ridge).
+    """
+    body = int(spec.foot_bodies[stance])
+    jp_, jr = support.jac(mx, d, d.site_xpos[int(spec.sole_sites[stance])], body)
+    Jc = jnp.concatenate([jp_.T, jr.T], axis=0)                 # (6, nv)
+    lam = jnp.linalg.solve(Jc[:, :6].T, b[:6])
+    dof = jnp.asarray(spec.joint_dof)
+    return b[dof] - Jc[:, dof].T @ lam
+
+
 def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0, in_contact,
                     form: str = "projected", ridge: float = 1e-6, contact_eps: float = 1e-9,
-                    double_support=False):
-    """P1 (nu,) in actuator order, before the torque limits. ``d``: fresh kinematics."""
+                    double_support=False, stance: int | None = None):
+    """P1 (nu,) in actuator order, before the torque limits. ``d``: fresh kinematics.
+
+    stance: a static sole index when exactly that sole is the rigid contact of the projected
+    rows (``controller.contacts = stance``): the closed form of :func:`stance_torque` replaces
+    the general weighted projector (``in_contact`` is then ignored for those rows).
+    """
     a = desired_acceleration(spec, gains, d.qpos, d.qvel, q0, dq0, ddq0)
     b, _ = estimated_rne(mx_hat, d, a)
     dof = jnp.asarray(spec.joint_dof)
@@ -139,6 +160,9 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
         return paper
     if form not in ("projected", "hybrid"):
         raise ValueError(f"controller.form: {form!r} is not one of projected, paper, hybrid")
+    if stance is not None:
+        projected = stance_torque(spec, mx, d, b, stance)
+        return jnp.where(double_support, paper, projected) if form == "hybrid" else projected
     # in_contact: a weight in [0, 1] per sole; rows are scaled by it and the projector is
     # regularised, P = I − Jcᵀ(JcJcᵀ + εI)⁻¹Jc, so a sole fades in continuously (ε = 1e-9: exact)
     Jc = contact_jacobian(spec, mx, d, in_contact)
@@ -161,4 +185,4 @@ def apply_limits(spec: RobotSpec, tau, scale=1.0):
 
 
 __all__ = ["estimated_model", "make_gains", "computed_torque", "estimated_rne", "position_error",
-           "desired_acceleration", "apply_limits", "contact_jacobian", "mjx"]
+           "desired_acceleration", "apply_limits", "contact_jacobian", "stance_torque", "mjx"]

@@ -64,3 +64,37 @@ def test_ctc_alone_completes_the_step(episode):
     total = F[ssp].sum(axis=(1, 2))
     assert abs(np.median(total) / (episode.spec.mass * 9.81) - 1) < 0.1
     assert s["joint_pos_rms_rad"] < 0.3
+
+
+def test_stance_closed_form_equals_projector(episode):
+    """The closed-form stance torque (6×6 solve) = the general projected form (42×42 projector and
+    36×36 solve) = numpy's solution of Sᵀτ + Jcᵀλ = b with MuJoCo C's sole Jacobian (float64)."""
+    m, sp = episode.mj_model, episode.spec
+    rng = np.random.default_rng(1)
+    q = episode.ref.q0[60].copy()
+    q[7:] += rng.normal(0, 0.05, m.nq - 7)
+    v = episode.ref.dq0[60] + rng.normal(0, 0.2, m.nv)
+    k = episode.stance
+    with jax.enable_x64(True):
+        mx = mjx.put_model(m)
+        mxh = mjx.put_model(episode.mj_model_hat)
+        d = mjx.make_data(mx).replace(qpos=jnp.asarray(q), qvel=jnp.asarray(v))
+        d = mjx.fwd_velocity(mx, mjx.fwd_position(mx, d))
+        g = controller.Gains(kp=jnp.asarray(episode.gains.kp), kv=jnp.asarray(episode.gains.kv))
+        args = (sp, g, mx, mxh, d, jnp.asarray(episode.ref.q0[61]), jnp.asarray(episode.ref.dq0[61]),
+                jnp.asarray(episode.ref.ddq0[61]), jnp.asarray(np.eye(2)[k]))
+        fast = np.asarray(controller.computed_torque(*args, form="projected", stance=k))
+        slow = np.asarray(controller.computed_torque(*args, form="projected", ridge=1e-12))
+        a = controller.desired_acceleration(sp, g, d.qpos, d.qvel, *args[5:8])
+        b = np.asarray(controller.estimated_rne(mxh, d, a)[0])
+    dc = mujoco.MjData(m)
+    dc.qpos[:], dc.qvel[:] = q, v
+    mujoco.mj_forward(m, dc)
+    jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    site = int(sp.sole_sites[k])
+    mujoco.mj_jac(m, dc, jp, jr, dc.site_xpos[site], int(sp.foot_bodies[k]))
+    St = np.zeros((m.nv, m.nu))
+    St[sp.joint_dof, np.arange(m.nu)] = 1.0
+    x = np.linalg.solve(np.hstack([St, np.vstack([jp, jr]).T]), b)
+    np.testing.assert_allclose(fast, x[:m.nu], rtol=1e-8, atol=1e-8 * np.abs(x).max())
+    np.testing.assert_allclose(slow, fast, rtol=1e-5, atol=1e-5 * np.abs(fast).max())
