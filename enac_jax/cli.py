@@ -1,4 +1,4 @@
-"""enac-jax command line: train | eval | plot | gait | bench | render.
+"""enac-jax command line: train | eval | plot | gait | bench | compare | generalise | render.
 
 Bad input (config key, type, range, missing file, model without sole points, output folder not
 ours) is one line on stderr and exit status 2, with nothing written.
@@ -39,11 +39,26 @@ def _parser():
     b = sub.add_parser("bench", help="throughput benchmark (benchmarks/throughput.py)")
     b.add_argument("args", nargs=argparse.REMAINDER)
     c = sub.add_parser("compare", help="every learner over several seeds, same rollout budget")
-    c.add_argument("--config", default="configs/quick.yaml")
+    c.add_argument("--config", default="configs/compare.yaml")
     c.add_argument("--out", default="runs/compare")
-    c.add_argument("--learners", default="enac,reinforce,pi2,cmaes")
-    c.add_argument("--seeds", type=int, default=5)
+    c.add_argument("--learners", default=None, help="comma list (default: compare.learners)")
+    c.add_argument("--policies", default=None, help="fuzzy,rbf (default: compare.policies)")
+    c.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1 (default: compare.seeds)")
+    c.add_argument("--eval-every", type=int, default=None, help="updates between σ=0 evaluations")
+    c.add_argument("--resume", action="store_true",
+                   help="keep the finished runs of OUT/compare.json, run the missing ones")
+    c.add_argument("--no-progress", action="store_true")
     c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    gz = sub.add_parser("generalise", help="σ=0 learned policy vs CTC alone on unseen conditions")
+    gz.add_argument("--run", required=True)
+    gz.add_argument("--out", default=None, help="JSON file (default RUN/generalise.json; .md beside)")
+    gz.add_argument("--conditions", default=None,
+                    help="comma list of nominal,init,model,push,gait,ten_steps (default: all)")
+    gz.add_argument("--n-init", type=int, default=8, help="held-out initial deviations")
+    gz.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="condition settings of generalise.Settings, e.g. push_force=20,0 "
+                         "push_start=0.15 push_duration=0.1 step_length=0.3 speed=0.5 n_walk=10 "
+                         "init_seed=1001 model_seed_offset=17")
     r = sub.add_parser("render", help="video of the learned step (MuJoCo renderer)")
     r.add_argument("--run", required=True)
     r.add_argument("--out", default=None)
@@ -136,9 +151,19 @@ def _dispatch(args) -> int:
         return _render(args)
     if args.cmd == "compare":
         from .compare import run_compare
+        from .config import ConfigError
         cfg = _load_cfg(args.config, args.overrides)
-        run_compare(cfg, Path(args.out), learners=tuple(args.learners.split(",")), seeds=args.seeds)
+        split = lambda v: tuple(x.strip() for x in v.split(",") if x.strip()) if v else None
+        for flag, v in (("--seeds", args.seeds), ("--eval-every", args.eval_every)):
+            if v is not None and v < 1:
+                raise ConfigError(f"{flag}: must be >= 1, got {v}")
+        run_compare(cfg, Path(args.out), learners=split(args.learners),
+                    policies=split(args.policies), seeds=args.seeds, eval_every=args.eval_every,
+                    progress=not args.no_progress, resume=args.resume)
         return 0
+    if args.cmd == "generalise":
+        from .generalise import main as generalise_main
+        return generalise_main(args)
     return 2
 
 

@@ -1,12 +1,31 @@
-"""`enac-jax compare`: every learner × policy over several seeds, the same rollout budget.
+"""`enac-jax compare`: every learner × policy representation over several seeds, one rollout budget.
 
-Writes ``compare.json`` (curves: RMS ZMP error and return against rollouts used, per learner,
-policy and seed; the CTC-alone line) and ``compare.png`` (mean ± spread over seeds).
+For each (learner, policy, seed) the training harness (:class:`enac_jax.train.Trainer`) runs
+``train.updates`` updates of ``enac.batch_size`` rollouts each -- the same number of rollouts per
+update for every learner: the action-space learners (enac, reinforce) take ψ and R of that many
+SAM rollouts, the parameter-space learners (pi2, pi2cma, cmaes) run that many perturbed θ_n with
+the deterministic ACTOR (σ = 0; CMA-ES population = batch size).  Two curves per run:
+
+* ``zmp_rms_mm`` -- RMS ZMP error of the training batch of each update (for the action-space
+  learners it includes the SAM's exploration noise, for the parameter-space learners the
+  parameter perturbations), with ``return``, ``fell`` and ``wall_s`` per update (the first
+  update of the first seed of a learner × policy includes its compile; ``seconds``: the run's
+  total, evaluations included);
+* ``eval_zmp_rms_mm`` -- RMS ZMP error of a deterministic evaluation (policy mean, σ = 0, the
+  config's nominal initial deviation) of the current θ before training and every
+  ``compare.eval_every`` updates (and after the last): the like-for-like measure of the learned
+  policy.  Evaluation rollouts are not counted in ``rollouts``.
+
+Outputs in ``--out``: ``compare.json`` (rewritten after every finished run, so a killed study
+keeps its finished curves; ``resume=True`` skips the (learner, policy, seed) entries already in it),
+``compare.png`` (mean and min–max over seeds against rollouts, CTC-alone line) and ``compare.md``
+(:func:`summary_table`).
 """
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -14,68 +33,282 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from .config import Config
+from .config import Config, ConfigError, from_dict, to_dict
 
 
-def run_compare(cfg: Config, out: Path, learners=("enac", "reinforce", "pi2", "cmaes"),
-                policies=("fuzzy",), seeds=5, progress=True) -> dict:
+# --------------------------------------------------------------------------- study
+def _cfg_for(cfg: Config, learner: str, policy: str) -> Config:
+    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, learner=learner),
+                               actor=dataclasses.replace(cfg.actor, kind=policy))
+
+
+def _eval(tr, theta):
+    """σ = 0 rollout of θ at the config's nominal initial deviation: (RMS ZMP [mm], fell)."""
+    st, fell, _ = tr.evaluate(theta, jax.random.PRNGKey(0), mode="mean", record=False, n=1,
+                              deviation=tr.ep._fixed_dev)
+    st = jax.device_get(st)
+    n = max(float(np.asarray(st.n)[0]), 1.0)
+    rx, ry = math.sqrt(float(np.asarray(st.sx2)[0]) / n), math.sqrt(float(np.asarray(st.sy2)[0]) / n)
+    return 1e3 * math.hypot(rx, ry), bool(np.asarray(fell)[0])
+
+
+def _key(c):
+    return (c["learner"], c["policy"], int(c["seed"]))
+
+
+def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seeds=None,
+                eval_every=None, progress: bool = True, resume: bool = False) -> dict:
+    """Run the study into ``out`` (see the module docstring); returns the result dict.
+
+    ``learners`` / ``policies`` / ``seeds`` / ``eval_every`` default to ``cfg.compare``; seeds are
+    0 .. seeds-1 (the seed of the rollout keys; the initial θ of every policy is "no compensation").
+    """
     from .env import Episode
     from .evaluate import ctc_summary
     from .train import Trainer
+    c = cfg.compare
+    learners = tuple(learners or c.learners)
+    policies = tuple(policies or c.policies)
+    seeds = int(seeds or c.seeds)
+    eval_every = int(eval_every or c.eval_every)
+    # validate names with the config's own checks (one-line ConfigError naming the key)
+    from_dict({"compare": {"learners": list(learners), "policies": list(policies)}})
+    out = Path(out)
+    path = out / "compare.json"
+    cfg_dict = to_dict(cfg)
+    result = None
+    if resume and path.exists():
+        try:
+            result = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            raise ConfigError(f"{path}: not valid JSON (delete it or run without --resume)") from None
+        old = dict(result.get("config", {}))
+        changed = sorted(k for k in set(old) | set(cfg_dict)
+                         if k != "compare" and old.get(k) != cfg_dict.get(k))
+        if changed:
+            raise ConfigError(f"{path}: config differs from the study's ({', '.join(changed)}); "
+                              "use another --out")
     out.mkdir(parents=True, exist_ok=True)
-    ep = Episode(cfg)
-    ctc, _, _ = ctc_summary(cfg, Trainer(cfg, ep))
-    result = {"config": dataclasses.asdict(cfg), "ctc_only": ctc, "curves": []}
-    for learner in learners:
-        for pol in policies:
-            for seed in range(seeds):
-                c = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, learner=learner, seed=seed))
-                tr = Trainer(c, ep)
-                ts = tr.init_state()
-                rms, ret = [], []
-                t0 = time.time()
-                for u in range(c.train.updates):
-                    ts, m = tr.update(ts)
-                    m = jax.device_get(m)
-                    rms.append(float(m["zmp_rms_mm"]))
-                    ret.append(float(m["ret"]))
-                result["curves"].append({"learner": learner, "policy": pol, "seed": seed,
-                                         "rollouts": [(u + 1) * tr.batch for u in range(len(rms))],
-                                         "zmp_rms_mm": rms, "return": ret,
-                                         "seconds": time.time() - t0})
-                if progress:
-                    print(f"{learner}/{pol}/seed {seed}: {rms[0]:.1f} -> {rms[-1]:.1f} mm",
-                          file=sys.stderr)
-    (out / "compare.json").write_text(json.dumps(result, indent=1))
-    _figure(result, out / "compare.png")
+    ep = Episode(cfg)     # one episode (reference, true and estimated model) for every run
+    if result is None:
+        ctc, _, _ = ctc_summary(cfg, Trainer(cfg, ep))
+        result = {"config": cfg_dict, "ctc_only": ctc,
+                  "target_zmp_rms_mm": 0.5 * ctc["zmp_rms_mm"],
+                  "budget": {"rollouts_per_update": None, "updates": cfg.train.updates},
+                  "device": str(jax.devices()[0]), "curves": []}
+    done = {_key(cv) for cv in result["curves"]}
+    todo = [(l, p, s) for l in learners for p in policies for s in range(seeds)
+            if (l, p, s) not in done]
+    total = len(todo) * cfg.train.updates
+    bar = None
+    if progress and total:
+        from tqdm import tqdm
+        bar = tqdm(total=total, desc="compare", unit="upd", file=sys.stderr)
+    evaluators = {}
+    trainers = {}
+    for learner, pol, seed in todo:
+        cl = _cfg_for(cfg, learner, pol)
+        if (learner, pol) not in trainers:
+            trainers.clear()          # one learner × policy at a time: compiled programs freed
+            trainers[(learner, pol)] = Trainer(cl, ep)
+        tr = trainers[(learner, pol)]
+        if pol not in evaluators:     # the σ = 0 program depends on the policy only
+            evaluators[pol] = tr
+        ev = evaluators[pol]
+        result["budget"]["rollouts_per_update"] = tr.batch
+        # the seed only sets the rollout keys (the learners' init takes no key; θ0 is the same)
+        ts = tr.init_state().replace(key=jax.random.PRNGKey(seed))
+        curve = {"learner": learner, "policy": pol, "seed": seed, "K": tr.K,
+                 "rollouts": [], "zmp_rms_mm": [], "return": [], "fell": [], "wall_s": [],
+                 "eval_update": [], "eval_rollouts": [], "eval_zmp_rms_mm": [], "eval_fell": []}
+
+        def evaluate(u):
+            z, fl = _eval(ev, ts.theta)
+            curve["eval_update"].append(u)
+            curve["eval_rollouts"].append(u * tr.batch)
+            curve["eval_zmp_rms_mm"].append(z)
+            curve["eval_fell"].append(fl)
+
+        t_run = time.time()
+        evaluate(0)
+        for u in range(cfg.train.updates):
+            t0 = time.time()
+            ts, m = tr.update(ts)
+            m = jax.device_get(m)
+            curve["rollouts"].append((u + 1) * tr.batch)
+            curve["zmp_rms_mm"].append(float(m["zmp_rms_mm"]))
+            curve["return"].append(float(m["ret"]))
+            curve["fell"].append(int(m["fell"]))
+            curve["wall_s"].append(time.time() - t0)
+            if (u + 1) % eval_every == 0 or u + 1 == cfg.train.updates:
+                evaluate(u + 1)
+            if bar is not None:
+                bar.set_description(f"{learner}/{pol}/s{seed}")
+                bar.update(1)
+                bar.set_postfix(batch=f"{curve['zmp_rms_mm'][-1]:.1f}mm",
+                                eval=f"{curve['eval_zmp_rms_mm'][-1]:.1f}mm")
+        curve["seconds"] = time.time() - t_run
+        result["curves"].append(curve)
+        _write_json(result, path)     # after every finished run: a killed study keeps it
+        if progress:
+            print(f"{learner}/{pol}/seed {seed}: σ=0 RMS ZMP {curve['eval_zmp_rms_mm'][0]:.1f} -> "
+                  f"{curve['eval_zmp_rms_mm'][-1]:.1f} mm, {curve['seconds']:.0f} s", file=sys.stderr)
+    if bar is not None:
+        bar.close()
+    _write_json(result, path)
+    (out / "compare.md").write_text(summary_markdown(result))
+    try:
+        _figure(result, out / "compare.png")
+    except ImportError as e:      # no matplotlib (GPU image): the JSON and table are written
+        print(f"warning: no compare.png ({e})", file=sys.stderr)
     return result
 
 
-def rollouts_to_target(curve, target):
-    for n, v in zip(curve["rollouts"], curve["zmp_rms_mm"]):
-        if v <= target:
+def _write_json(result, path: Path):
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=1))
+    tmp.replace(path)
+
+
+# --------------------------------------------------------------------------- table
+def rollouts_to_target(rollouts, values, target):
+    """First rollout count at which ``values`` ≤ ``target``; None if never."""
+    for n, v in zip(rollouts, values):
+        if v is not None and v <= target:
             return n
     return None
 
 
+def _fmt(x, nd=1):
+    return "–" if x is None else f"{x:.{nd}f}"
+
+
+def summary_table(result: dict, curve: str = "eval") -> list[dict]:
+    """One row per learner × policy (in the order of ``result["curves"]``).
+
+    ``curve``: "eval" (σ = 0 evaluations; default) or "batch" (training-batch RMS) for the
+    rollouts-to-target.  Row fields: final σ = 0 and batch RMS ZMP (mean, std over seeds),
+    ``to_target`` per seed (None: not reached), its median over seeds with not-reached counted as
+    +∞ (None if that median is +∞) and range over the seeds that reached it, falls in training
+    rollouts and in σ = 0 evaluations, and for ENAC rows ``ratio_vs_reinforce`` (see
+    :func:`enac_reinforce_ratio`).
+    """
+    target = result["target_zmp_rms_mm"]
+    groups: dict = {}
+    for c in result["curves"]:
+        groups.setdefault((c["learner"], c["policy"]), []).append(c)
+    rows = []
+    for (l, p), cs in groups.items():
+        if curve == "eval":
+            hits = [rollouts_to_target(c["eval_rollouts"], c["eval_zmp_rms_mm"], target) for c in cs]
+        else:
+            hits = [rollouts_to_target(c["rollouts"], c["zmp_rms_mm"], target) for c in cs]
+        fin_e = np.array([c["eval_zmp_rms_mm"][-1] for c in cs], float)
+        fin_b = np.array([c["zmp_rms_mm"][-1] for c in cs], float)
+        reached = [h for h in hits if h is not None]
+        med = float(np.median([math.inf if h is None else h for h in hits]))
+        rows.append({
+            "learner": l, "policy": p, "seeds": len(cs),
+            "final_eval_mm": (float(fin_e.mean()), float(fin_e.std())),
+            "final_batch_mm": (float(fin_b.mean()), float(fin_b.std())),
+            "to_target": hits, "to_target_median": None if math.isinf(med) else med,
+            "to_target_range": (min(reached), max(reached)) if reached else None,
+            "not_reached": sum(h is None for h in hits),
+            "falls_train": int(sum(sum(c["fell"]) for c in cs)),
+            "falls_eval": int(sum(sum(bool(x) for x in c["eval_fell"]) for c in cs)),
+            "budget": max(max(c["rollouts"]) for c in cs),
+        })
+    by = {(r["learner"], r["policy"]): r for r in rows}
+    for r in rows:
+        if r["learner"] == "enac" and ("reinforce", r["policy"]) in by:
+            r["ratio_vs_reinforce"] = enac_reinforce_ratio(r, by[("reinforce", r["policy"])])
+    return rows
+
+
+def enac_reinforce_ratio(enac_row: dict, reinforce_row: dict) -> dict:
+    """ENAC / REINFORCE rollouts-to-target (medians over seeds, not-reached = +∞).
+
+    ``{"value": v, "bound": b}``: both medians finite → v = ratio, b = "="; ENAC reached and
+    REINFORCE not → an upper bound v = median_enac / budget (REINFORCE would need more than the
+    budget), b = "<"; ENAC not and REINFORCE reached → a lower bound v = budget / median_reinforce,
+    b = ">"; neither → v = None, b = "n/a".
+    """
+    a, b = enac_row["to_target_median"], reinforce_row["to_target_median"]
+    budget = max(enac_row["budget"], reinforce_row["budget"])
+    if a is not None and b is not None:
+        return {"value": a / b, "bound": "="}
+    if a is not None:
+        return {"value": a / budget, "bound": "<"}
+    if b is not None:
+        return {"value": budget / b, "bound": ">"}
+    return {"value": None, "bound": "n/a"}
+
+
+def summary_markdown(result: dict, curve: str = "eval") -> str:
+    rows = summary_table(result, curve)
+    ctc = result["ctc_only"]["zmp_rms_mm"]
+    lines = [
+        f"CTC alone: RMS ZMP error {ctc:.1f} mm; target = half of it, "
+        f"{result['target_zmp_rms_mm']:.1f} mm. Budget: {result['budget']['updates']} updates × "
+        f"{result['budget']['rollouts_per_update']} rollouts. Rollouts-to-target from the "
+        f"{'σ = 0 evaluations' if curve == 'eval' else 'training batches'}: median over seeds "
+        "(not reached counted as ∞) [range over the seeds that reached it].",
+        "",
+        "| learner | policy | K | final RMS ZMP σ=0 [mm] | final RMS ZMP batch [mm] | "
+        "rollouts to target | not reached | falls (train / σ=0) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    K = {(c["learner"], c["policy"]): c.get("K") for c in result["curves"]}
+    for r in rows:
+        rng = r["to_target_range"]
+        tt = (f"{r['to_target_median']:.0f}" if r["to_target_median"] is not None else "not reached")
+        if rng is not None:
+            tt += f" [{rng[0]}–{rng[1]}]"
+        fe, fb = r["final_eval_mm"], r["final_batch_mm"]
+        lines.append(f"| {r['learner']} | {r['policy']} | {K[(r['learner'], r['policy'])]} | "
+                     f"{fe[0]:.1f} ± {fe[1]:.1f} | {fb[0]:.1f} ± {fb[1]:.1f} | {tt} | "
+                     f"{r['not_reached']}/{r['seeds']} | {r['falls_train']} / {r['falls_eval']} |")
+    ratios = [r for r in rows if "ratio_vs_reinforce" in r]
+    if ratios:
+        lines.append("")
+        for r in ratios:
+            q = r["ratio_vs_reinforce"]
+            v = "n/a (neither reached the target)" if q["value"] is None else \
+                f"{'' if q['bound'] == '=' else q['bound'] + ' '}{q['value']:.2f}"
+            lines.append(f"ENAC / REINFORCE rollouts-to-target ({r['policy']}): {v}")
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- figure
 def _figure(result, path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     groups = {}
     for c in result["curves"]:
         groups.setdefault((c["learner"], c["policy"]), []).append(c)
     for (l, p), cs in groups.items():
-        x = np.array(cs[0]["rollouts"])
-        y = np.array([c["zmp_rms_mm"] for c in cs])
-        ax.plot(x, y.mean(0), label=f"{l} / {p}")
-        ax.fill_between(x, y.min(0), y.max(0), alpha=0.2)
-    ax.axhline(result["ctc_only"]["zmp_rms_mm"], color="k", ls="--", lw=1, label="CTC alone")
-    ax.set_xlabel("rollouts used")
-    ax.set_ylabel("RMS ZMP error [mm]")
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
+        ls = "-" if p == "fuzzy" else "--"
+        for ax, xk, yk in ((axes[0], "rollouts", "zmp_rms_mm"),
+                           (axes[1], "eval_rollouts", "eval_zmp_rms_mm")):
+            n = min(len(c[yk]) for c in cs)
+            x = np.array(cs[0][xk][:n])
+            y = np.array([c[yk][:n] for c in cs], float)
+            line, = ax.plot(x, y.mean(0), ls, label=f"{l} / {p} (n={len(cs)})")
+            ax.fill_between(x, y.min(0), y.max(0), alpha=0.15, color=line.get_color())
+    for ax, title in ((axes[0], "training batch"), (axes[1], "σ = 0 evaluation")):
+        ax.axhline(result["ctc_only"]["zmp_rms_mm"], color="k", ls=":", lw=1, label="CTC alone")
+        ax.axhline(result["target_zmp_rms_mm"], color="grey", ls=":", lw=0.8, label="target")
+        ax.set_xlabel("rollouts used")
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("RMS ZMP error [mm] (mean, min–max over seeds)")
+    axes[1].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+__all__ = ["run_compare", "rollouts_to_target", "summary_table", "summary_markdown",
+           "enac_reinforce_ratio"]

@@ -130,6 +130,10 @@ class FallConfig:
 
 @dataclass(frozen=True)
 class ActorConfig:
+    # policy representation: "fuzzy" (the paper's five-layer fuzzy ACTOR, enac_jax.fuzzy) or "rbf"
+    # (normalised Gaussian RBF network, enac_jax.baselines.rbf: same inputs, same input scaling,
+    # comparable parameter count -- 170 for layout "full", 70 (2 synergies) for layout "paper")
+    kind: Literal["fuzzy", "rbf"] = "fuzzy"
     layout: Literal["full", "paper"] = "full"
     input_scale_x: float = f(50.0, lo=0.0, lo_open=True)   # 1/m: ±0.02 m maps onto the sets' ±1
     input_scale_y: float = f(50.0, lo=0.0, lo_open=True)
@@ -196,6 +200,27 @@ class BaselinesConfig:
 
 
 @dataclass(frozen=True)
+class CompareConfig:
+    """`enac-jax compare`: which learners and policy representations, how many seeds, and how
+    often the policy mean is evaluated deterministically (σ = 0) during training."""
+    learners: tuple[str, ...] = ("enac", "reinforce", "pi2", "cmaes")
+    policies: tuple[str, ...] = ("fuzzy", "rbf")
+    seeds: int = f(5, lo=1, hi=1000)
+    eval_every: int = f(5, lo=1)                    # updates between σ = 0 evaluations
+
+
+@dataclass(frozen=True)
+class PushConfig:
+    """An optional external push on the trunk (generalisation tests): a constant force in the world
+    x, y plane on the base body's centre of mass, applied through ``xfrc_applied`` while the episode
+    time t = k·control_dt lies in [start, start + duration).  duration 0 (default): off, and the
+    compiled program is the unchanged one."""
+    force: tuple[float, ...] = (0.0, 0.0)           # N, world (x, y)
+    start: float = f(0.15, lo=0.0)                  # s after the window start (in single support)
+    duration: float = f(0.0, lo=0.0)                # s; 0: no push
+
+
+@dataclass(frozen=True)
 class Config:
     model: ModelConfig = field(default_factory=ModelConfig)
     sim: SimConfig = field(default_factory=SimConfig)
@@ -210,6 +235,8 @@ class Config:
     enac: EnacConfig = field(default_factory=EnacConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     baselines: BaselinesConfig = field(default_factory=BaselinesConfig)
+    push: PushConfig = field(default_factory=PushConfig)
+    compare: CompareConfig = field(default_factory=CompareConfig)
 
 
 # --------------------------------------------------------------------------- parsing
@@ -339,6 +366,16 @@ def _cross_checks(cfg: Config) -> None:
         raise ConfigError("model.compensation_joints: expected exactly 6 joint names")
     if len(set(cfg.model.compensation_joints)) != 6:
         raise ConfigError("model.compensation_joints: names must be distinct")
+    learners = typing.get_args(typing.get_type_hints(TrainConfig)["learner"])
+    for i, name in enumerate(cfg.compare.learners):
+        if name not in learners:
+            raise ConfigError(f"compare.learners[{i}]: {name!r} is not one of {', '.join(learners)}")
+    kinds = typing.get_args(typing.get_type_hints(ActorConfig)["kind"])
+    for i, name in enumerate(cfg.compare.policies):
+        if name not in kinds:
+            raise ConfigError(f"compare.policies[{i}]: {name!r} is not one of {', '.join(kinds)}")
+    if len(cfg.push.force) != 2:
+        raise ConfigError("push.force: expected 2 numbers (world x, y) [N]")
     if cfg.gait.window_step >= cfg.gait.n_steps - 1:
         raise ConfigError("gait.window_step: must be < gait.n_steps - 1")
     ctrl = cfg.sim.timestep * cfg.sim.substeps

@@ -121,6 +121,18 @@ class Episode:
         self._lim = jnp.asarray(np.where(np.isfinite(sp.torque_limit), sp.torque_limit, 1e9)
                                 * cfg.controller.torque_limit_scale, f32)
         self._d0 = mjx.make_data(self.mx)
+        # optional push on the trunk (config push.*): a constant world-frame force on the base
+        # body's centre of mass while s.k·control_dt ∈ [start, start + duration); None (default):
+        # step() is traced exactly as without the feature
+        pc = cfg.push
+        self._push = None
+        if pc.duration > 0 and any(v != 0.0 for v in pc.force):
+            xf = np.zeros((m.nbody, 6), np.float32)
+            xf[self.spec.base_body, :2] = pc.force
+            dt = cfg.gait.control_dt
+            k0 = int(round(pc.start / dt))
+            self._push = (jnp.asarray(xf, self._d0.xfrc_applied.dtype), k0,
+                          k0 + max(1, int(round(pc.duration / dt))))
 
     # ------------------------------------------------------------------ reset
     def initial_deviation(self, key):
@@ -186,6 +198,10 @@ class Episode:
         tau = p1.at[jnp.asarray(sp.comp_index)].add(u)
         tau = jnp.clip(tau, -self._lim, self._lim)
         d = d.replace(ctrl=tau)
+        if self._push is not None:
+            xf, k0, k1 = self._push
+            on = (s.k >= k0) & (s.k < k1)
+            d = d.replace(xfrc_applied=jnp.where(on, xf, jnp.zeros_like(xf)))
         d = mjx.fwd_actuation(mx, d)
         d = mjx.fwd_acceleration(mx, d)
         d = mjx.solve(mx, d)

@@ -47,18 +47,43 @@ def reward_params(cfg: Config) -> fuzzy.RewardParams:
                               good=r.good)
 
 
+def build_actor(cfg: Config):
+    """The policy mean of ``cfg.actor``: ``(module, theta0, unravel, apply)``, apply(θ, x) -> (6,).
+
+    ``actor.kind`` "fuzzy": the paper's fuzzy ACTOR (:func:`fuzzy.actor_init`, layout "full" 170
+    or "paper" 62 parameters).  "rbf": the normalised Gaussian RBF network
+    (:class:`baselines.rbf.RbfActor`) over the same inputs with the same input scaling: layout
+    "full" 170 parameters (25 × 6 consequents, learnable centres and widths), layout "paper"
+    70 (25 × 2 synergy amplitudes mapped to the 6 joints by the fuzzy "paper" layout's fixed
+    synergy matrix).  Both start as "no compensation" (zero output).
+    """
+    a = cfg.actor
+    key = jax.random.PRNGKey(cfg.train.seed)
+    kw = dict(input_scale=(a.input_scale_x, a.input_scale_y), torque_scale=a.torque_scale)
+    if a.kind == "fuzzy":
+        module, params0 = fuzzy.actor_init(key, layout=a.layout, **kw)
+        theta0, unravel = fuzzy.flatten_params(params0)
+        return module, theta0, unravel, fuzzy.make_apply_fn(module, unravel)
+    from .baselines.rbf import rbf_init
+    n_out = 6 if a.layout == "full" else len(fuzzy.DEFAULT_SYNERGY[0])
+    module, params0 = rbf_init(key, n_out=n_out, **kw)
+    theta0, unravel = fuzzy.flatten_params(params0)
+    if a.layout == "full":
+        return module, theta0, unravel, fuzzy.make_apply_fn(module, unravel)
+    synergy = jnp.asarray(fuzzy.DEFAULT_SYNERGY, theta0.dtype)        # (6, 2)
+
+    def apply(theta, x):
+        return module.apply(unravel(theta), x) @ synergy.T
+    return module, theta0, unravel, apply
+
+
 class Trainer:
     def __init__(self, cfg: Config, episode: Episode | None = None):
         self.cfg = cfg
         distributed.maybe_initialize()    # multi-host (JAX_COORDINATOR_ADDRESS, …), if set
         self.ep = episode if episode is not None else Episode(cfg)
-        a = cfg.actor
-        self.module, params0 = fuzzy.actor_init(
-            jax.random.PRNGKey(cfg.train.seed), layout=a.layout,
-            input_scale=(a.input_scale_x, a.input_scale_y), torque_scale=a.torque_scale)
-        self.theta0, self.unravel = fuzzy.flatten_params(params0)
+        self.module, self.theta0, self.unravel, self.apply = build_actor(cfg)
         self.K = int(self.theta0.shape[0])
-        self.apply = fuzzy.make_apply_fn(self.module, self.unravel)
         rp = reward_params(cfg)
         self.reward_fn = lambda dx, dy: fuzzy.zmp_reinforcement(dx, dy, rp)
         pc = cfg.policy

@@ -1,0 +1,298 @@
+"""`enac-jax generalise --run RUN`: the trained policy (σ = 0) against CTC alone off the training set.
+
+Conditions (each a different reference or model, so each is one more compile; the learned and the
+CTC-alone rollout of a condition share one program -- the compensator is switched by an argument):
+
+``nominal``   the training condition (the config's initial deviation);
+``init``      held-out initial deviations: ``n_init`` random draws (seed ``init_seed``) of the same
+              size as the training one (``init.joint_dev``, ``init.vel_dev``);
+``model``     another estimated model: link masses, CoMs and inertias ±``model_error.*_rel``
+              (10 % by default) drawn with ``model_error.seed + model_seed_offset``;
+``push``      a constant push on the trunk (``push.*`` of the config: force in world x, y, start,
+              duration) during single support;
+``gait``      a step length and speed it was not trained on (a new reference; θ is reused: the
+              ACTOR's parameter count does not depend on the gait);
+``ten_steps`` ``n_walk`` consecutive steps: windows ``window_step`` = 2 .. n_walk + 1 of one plan
+              of ``n_walk + 3`` steps; each window starts from the last state of the one before
+              (the compensator acts at every step; the stance sole alternates).  Consecutive
+              windows come from separate inverse-kinematics solves of the same plan, so the
+              reference can jump slightly (≈ 1e-4 rad) at a window border.
+
+Output: a JSON (per condition: ``learned`` and ``ctc_only`` summaries as
+:func:`enac_jax.env.summarize`, plus the condition's settings) and a markdown table beside it.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .config import Config, ConfigError
+from .env import EpisodeStats, _zeros_stats, summarize
+
+CONDITIONS = ("nominal", "init", "model", "push", "gait", "ten_steps")
+_TABLES = ("_q0", "_dq0", "_ddq0", "_F0", "_contact", "_phase")
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    n_init: int = 8
+    init_seed: int = 1001
+    model_seed_offset: int = 17
+    push_force: tuple = (10.0, 5.0)       # N, world x, y
+    push_start: float = 0.15              # s (single support lasts 0.8 T = 0.53 s at the default)
+    push_duration: float = 0.10           # s
+    step_length: float = 0.30             # m (training: gait.step_length)
+    speed: float = 0.50                   # m/s (training: gait.speed)
+    n_walk: int = 10
+
+
+# --------------------------------------------------------------------------- one window
+class _Runner:
+    """Jitted σ = 0 window rollouts whose reference tables are arguments: one program per
+    (episode model, stance sole, horizon), reused by every window that shares them (the
+    consecutive steps) and by the learned and CTC-alone rollouts (``use_actor`` is traced)."""
+
+    def __init__(self, apply, reward_fn):
+        self.apply, self.reward_fn = apply, reward_fn
+        self._progs = {}
+
+    def _prog(self, ep):
+        key = (id(ep.mx), id(ep.mx_hat), ep.stance, ep.horizon, ep._push is not None)
+        if key not in self._progs:
+            hold = max(1, int(ep.cfg.policy.action_hold))
+            apply, reward_fn, horizon = self.apply, self.reward_fn, ep.horizon
+
+            def run(tables, s0, u0, theta, use_actor):
+                e = copy.copy(ep)            # same model/stance/horizon; this window's tables
+                for name, t in zip(_TABLES, tables):
+                    setattr(e, name, t)
+
+                def body(carry, _):
+                    s, st, u_prev = carry
+                    decide = (s.k % hold) == 0
+                    mu = jnp.where(use_actor, apply(theta, s.dzmp), 0.0)
+                    u = jnp.where(decide, mu, u_prev)
+                    s, out = e.step(s, u, reward_fn)
+                    live = out["live"]
+                    dz = out["dzmp"]
+                    lf = live.astype(jnp.float32)
+                    st = EpisodeStats(
+                        n=st.n + lf, sx2=st.sx2 + lf * dz[0] ** 2, sy2=st.sy2 + lf * dz[1] ** 2,
+                        max_x=jnp.maximum(st.max_x, jnp.abs(dz[0])),
+                        max_y=jnp.maximum(st.max_y, jnp.abs(dz[1])),
+                        inside=st.inside + out["inside"].astype(jnp.float32),
+                        qerr2=st.qerr2 + lf * jnp.mean(out["qerr_leg"] ** 2),
+                        verr2=st.verr2 + lf * jnp.mean(out["verr_leg"] ** 2),
+                        ret=st.ret + out["r"], sig=st.sig)
+                    return (s, st, u), None
+
+                init = (s0, _zeros_stats(jnp.float32), u0)
+                (s, st, u), _ = jax.lax.scan(body, init, None, length=horizon)
+                return s, st, u
+
+            self._progs[key] = jax.jit(run)
+        return self._progs[key]
+
+    def reset(self, ep, dev):
+        """Jitted ``ep.reset`` (eager, mjx.kinematics op by op takes ~30 s on CPU)."""
+        if ("reset", id(ep)) not in self._progs:
+            self._progs[("reset", id(ep))] = jax.jit(ep.reset)
+        return self._progs[("reset", id(ep))](jax.random.PRNGKey(0), dev)
+
+    def window(self, ep, s0, u0, theta, use_actor):
+        tables = tuple(getattr(ep, n) for n in _TABLES)
+        return self._prog(ep)(tables, s0, u0, theta, jnp.asarray(use_actor))
+
+
+def _add(a: EpisodeStats, b: EpisodeStats) -> EpisodeStats:
+    return EpisodeStats(n=a.n + b.n, sx2=a.sx2 + b.sx2, sy2=a.sy2 + b.sy2,
+                        max_x=jnp.maximum(a.max_x, b.max_x), max_y=jnp.maximum(a.max_y, b.max_y),
+                        inside=a.inside + b.inside, qerr2=a.qerr2 + b.qerr2,
+                        verr2=a.verr2 + b.verr2, ret=a.ret + b.ret, sig=a.sig + b.sig)
+
+
+def _episodes(runner, episodes, theta, deviations, use_actor):
+    """Summary over initial deviations; ``episodes`` a list of consecutive windows (one for a
+    single step): each window starts from the previous one's last state (k back to 0)."""
+    sts, fells, horizon = [], [], sum(e.horizon for e in episodes)
+    for dev in deviations:
+        s = runner.reset(episodes[0], dev)
+        u = jnp.zeros(6, jnp.float32)
+        total = None
+        for ep in episodes:
+            s = s.replace(k=jnp.zeros((), jnp.int32))
+            s, st, u = runner.window(ep, s, u, theta, use_actor)
+            total = st if total is None else _add(total, st)
+        sts.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[None], jax.device_get(total)))
+        fells.append(np.asarray(s.fell)[None])
+    st = jax.tree_util.tree_map(lambda *x: np.concatenate(x), *sts)
+    return summarize(st, np.concatenate(fells), horizon)
+
+
+def _pair(runner, episodes, theta, deviations):
+    learned = _episodes(runner, episodes, theta, deviations, True)
+    ctc = _episodes(runner, episodes, theta, deviations, False)
+    return {"learned": learned, "ctc_only": ctc,
+            "reduction_vs_ctc": 1.0 - learned["zmp_rms_mm"] / max(ctc["zmp_rms_mm"], 1e-9)}
+
+
+# --------------------------------------------------------------------------- study
+def condition_configs(cfg: Config, s: Settings) -> dict:
+    """The config of each condition (``ten_steps``: a list, one per window)."""
+    R = dataclasses.replace
+    me = cfg.model_error
+    out = {
+        "nominal": cfg,
+        "init": cfg,
+        "model": R(cfg, model_error=R(me, seed=me.seed + s.model_seed_offset, random=True)),
+        "push": R(cfg, push=R(cfg.push, force=tuple(map(float, s.push_force)),
+                              start=s.push_start, duration=s.push_duration)),
+        "gait": R(cfg, gait=R(cfg.gait, step_length=s.step_length, speed=s.speed)),
+        "ten_steps": [R(cfg, gait=R(cfg.gait, n_steps=s.n_walk + 3, window_step=w))
+                      for w in range(2, s.n_walk + 2)],
+    }
+    from .config import _cross_checks, _check_range
+    for name, c in out.items():
+        for ci in (c if isinstance(c, list) else [c]):
+            try:
+                _cross_checks(ci)
+                for fl in dataclasses.fields(ci.gait):
+                    _check_range(f"gait.{fl.name}", getattr(ci.gait, fl.name), fl.metadata)
+            except ConfigError as e:
+                raise ConfigError(f"generalise {name}: {e}") from None
+    return out
+
+
+def generalise(cfg: Config, theta, apply, reward_fn, fixed_ep=None, conditions=CONDITIONS,
+               settings: Settings = Settings(), progress: bool = True) -> dict:
+    """Evaluate θ (σ = 0) and CTC alone on each condition; returns the result dict."""
+    from .env import Episode
+    from .evaluate import heldout_deviations
+    bad = [c for c in conditions if c not in CONDITIONS]
+    if bad:
+        raise ConfigError(f"--conditions: {bad[0]!r} is not one of {', '.join(CONDITIONS)}")
+    cfgs = condition_configs(cfg, settings)
+    runner = _Runner(apply, reward_fn)
+    base = fixed_ep if fixed_ep is not None else Episode(cfg)
+    result = {"settings": dataclasses.asdict(settings), "conditions": {}}
+    for name in conditions:
+        t0 = time.time()
+        if name in ("nominal", "init"):
+            eps = [base]
+        elif name == "ten_steps":
+            eps = []
+            for c in cfgs[name]:          # windows share the models of the first one
+                eps.append(Episode(c) if not eps else _same_models(Episode, c, eps[0]))
+        else:
+            eps = [Episode(cfgs[name])]
+        if name == "init":
+            from types import SimpleNamespace   # heldout_deviations reads .cfg.init and .ep
+            devs = heldout_deviations(SimpleNamespace(cfg=cfg, ep=base), settings.n_init,
+                                      settings.init_seed)
+        else:
+            devs = [eps[0]._fixed_dev]
+        res = _pair(runner, eps, theta, devs)
+        res["settings"] = _describe(name, cfgs[name], settings)
+        res["seconds"] = time.time() - t0
+        result["conditions"][name] = res
+        if progress:
+            print(f"generalise {name}: RMS ZMP learned {res['learned']['zmp_rms_mm']:.1f} mm, "
+                  f"CTC {res['ctc_only']['zmp_rms_mm']:.1f} mm, falls "
+                  f"{res['learned']['fell']}/{res['ctc_only']['fell']} ({res['seconds']:.0f} s)",
+                  file=sys.stderr)
+    return result
+
+
+def _same_models(Episode, c, first):
+    """A window Episode of config ``c`` reusing ``first``'s MJX models (same mismatch), so the
+    compiled window program of ``first`` serves it (keyed on the model objects)."""
+    ep = Episode(c)
+    ep.mx, ep.mx_hat = first.mx, first.mx_hat
+    return ep
+
+
+def _describe(name, c, s: Settings):
+    if name == "init":
+        return {"n": s.n_init, "seed": s.init_seed}
+    if name == "model":
+        me = c.model_error
+        return {"seed": me.seed, "mass_rel": me.mass_rel, "com_rel": me.com_rel,
+                "inertia_rel": me.inertia_rel}
+    if name == "push":
+        return dataclasses.asdict(c.push)
+    if name == "gait":
+        return {"step_length": c.gait.step_length, "speed": c.gait.speed}
+    if name == "ten_steps":
+        return {"steps": len(c), "n_steps": c[0].gait.n_steps,
+                "window_steps": [ci.gait.window_step for ci in c]}
+    return {}
+
+
+def markdown(result: dict) -> str:
+    lines = ["| condition | controller | RMS ZMP x [mm] | RMS ZMP y [mm] | RMS ZMP [mm] | "
+             "max x [mm] | max y [mm] | falls | reduction |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, r in result["conditions"].items():
+        for who in ("learned", "ctc_only"):
+            s = r[who]
+            red = f"{100 * r['reduction_vs_ctc']:.0f} %" if who == "learned" else ""
+            lines.append(f"| {name} | {'learned' if who == 'learned' else 'CTC alone'} | "
+                         f"{s['zmp_rms_x_mm']:.1f} | {s['zmp_rms_y_mm']:.1f} | {s['zmp_rms_mm']:.1f} | "
+                         f"{s['zmp_max_x_mm']:.1f} | {s['zmp_max_y_mm']:.1f} | "
+                         f"{s['fell']}/{s['episodes']} | {red} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(args) -> int:
+    """CLI entry (`enac-jax generalise`)."""
+    from .train import load_run
+    run = Path(args.run)
+    cfg, tr, ts = load_run(run)
+    conds = tuple(c.strip() for c in args.conditions.split(",")) if args.conditions else CONDITIONS
+    if args.n_init < 1:
+        raise ConfigError(f"--n-init: must be >= 1, got {args.n_init}")
+    s = Settings(n_init=args.n_init)
+    for ov in args.overrides:
+        if "=" not in ov:
+            raise ConfigError(f"--set {ov}: expected key=value")
+        k, v = ov.split("=", 1)
+        names = {f.name: f for f in dataclasses.fields(Settings)}
+        if k not in names:
+            raise ConfigError(f"--set {k}: unknown generalise setting ({', '.join(names)})")
+        import yaml
+        val = yaml.safe_load(v)
+        d = getattr(s, k)
+        if isinstance(d, tuple):
+            val = tuple(float(x) for x in (val.split(",") if isinstance(val, str) else val))
+            if len(val) != 2:
+                raise ConfigError(f"--set {k}: expected 2 numbers")
+        elif isinstance(d, int) and not (isinstance(val, int) and not isinstance(val, bool)):
+            raise ConfigError(f"--set {k}: expected an integer, got {v!r}")
+        elif isinstance(d, float):
+            if isinstance(val, bool) or not isinstance(val, (int, float)):
+                raise ConfigError(f"--set {k}: expected a number, got {v!r}")
+            val = float(val)
+        s = dataclasses.replace(s, **{k: val})
+    out = Path(args.out) if args.out else run / "generalise.json"
+    res = generalise(cfg, ts.theta, tr.apply, tr.reward_fn, fixed_ep=tr.ep, conditions=conds,
+                     settings=s)
+    res["run"] = str(run)
+    res["device"] = str(jax.devices()[0])
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=1))
+    md = out.with_suffix(".md")
+    md.write_text(markdown(res))
+    print(markdown(res))
+    print(f"-> {out}, {md}", file=sys.stderr)
+    return 0
+
+
+__all__ = ["generalise", "condition_configs", "markdown", "Settings", "CONDITIONS"]

@@ -1,0 +1,194 @@
+"""Issue 6 plumbing: the RBF policy in the training harness (actor.kind), the trunk push of the
+episode, the compare table (rollouts-to-target, ENAC/REINFORCE ratio) and the generalisation
+conditions.  One MJX compile in this file (the push test's control step)."""
+import copy
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from enac_jax import compare, config, fuzzy, generalise, train
+from enac_jax.env import Episode
+
+OVR = ["enac.batch_size=2", "train.updates=3", "train.checkpoint_every=1", "enac.eps_kl=2.0"]
+
+
+def _cfg(*extra):
+    return config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR + list(extra))
+
+
+# --------------------------------------------------------------------------- actor.kind
+@pytest.mark.parametrize("layout", ["full", "paper"])
+def test_rbf_actor_parameter_count_and_outputs(layout):
+    cf = _cfg(f"actor.layout={layout}")
+    cr = _cfg(f"actor.layout={layout}", "actor.kind=rbf")
+    _, th_f, _, _ = train.build_actor(cf)
+    module, th_r, unravel, apply = train.build_actor(cr)
+    # comparable size: within 15 % of the fuzzy ACTOR's (170 / 170, 62 / 70)
+    assert abs(th_r.shape[0] - th_f.shape[0]) <= 0.15 * th_f.shape[0]
+    assert th_r.shape[0] == {"full": 170, "paper": 70}[layout]
+    assert tuple(module.input_scale) == (cr.actor.input_scale_x, cr.actor.input_scale_y)
+    x = jnp.array([[0.0, 0.0], [0.01, -0.02], [0.5, 0.5], [-3.0, 1e-4]], jnp.float32)
+    np.testing.assert_array_equal(np.asarray(jax.vmap(lambda z: apply(th_r, z))(x)), 0.0)
+    th = th_r + 0.3 * jax.random.normal(jax.random.PRNGKey(3), th_r.shape)
+    u = jax.vmap(lambda z: apply(th, z))(x)
+    assert u.shape == (4, 6) and bool(jnp.all(jnp.isfinite(u)))
+    assert float(jnp.max(jnp.abs(u))) > 1e-3          # the parameters reach the output
+    # the ENAC score needs ∂μ/∂θ: finite, and nonzero for consequents of the active kernels
+    g = jax.grad(lambda t: jnp.sum(apply(t, x[1]) ** 2))(th)
+    assert bool(jnp.all(jnp.isfinite(g))) and float(jnp.linalg.norm(g)) > 0
+
+
+def test_trainer_builds_the_rbf_policy():
+    cfg = _cfg("actor.kind=rbf", "train.learner=pi2")
+    tr = train.Trainer(cfg)
+    assert tr.K == 170 and tr.theta0.shape == (170,)
+    ts = tr.init_state()
+    assert ts.lstate.theta.shape == (170,)
+    np.testing.assert_array_equal(np.asarray(tr.unravel(tr.theta0)["params"]["consequent"]), 0.0)
+    assert tr.apply(tr.theta0, jnp.array([0.01, 0.0])).shape == (6,)
+
+
+def test_actor_kind_invalid_is_a_one_line_config_error():
+    with pytest.raises(config.ConfigError, match=r"^actor\.kind: 'mlp' is not one of fuzzy, rbf$"):
+        config.from_dict({"actor": {"kind": "mlp"}})
+    with pytest.raises(config.ConfigError, match=r"^compare\.policies\[1\]"):
+        config.from_dict({"compare": {"policies": ["fuzzy", "mlp"]}})
+    with pytest.raises(config.ConfigError, match=r"^push\.force"):
+        config.from_dict({"push": {"force": [1.0, 2.0, 3.0]}})
+
+
+# --------------------------------------------------------------------------- push
+def test_push_acts_on_the_trunk_in_its_window_and_changes_the_motion():
+    assert Episode(_cfg())._push is None     # default: step() traced as without the push
+    cfg = _cfg("push.force=[40.0, 0.0]", "push.start=0.004", "push.duration=0.012")
+    ep = Episode(cfg)
+    xf, k0, k1 = ep._push
+    assert (k0, k1) == (2, 8)
+    assert np.count_nonzero(np.asarray(xf)) == 1 and float(xf[ep.spec.base_body, 0]) == 40.0
+    reward = lambda dx, dy: -(dx ** 2 + dy ** 2)
+
+    @jax.jit
+    def step(force, s):          # the push branch of Episode.step with the force as an argument
+        e = copy.copy(ep)
+        e._push = (force, k0, k1)
+        return e.step(s, jnp.zeros(6, jnp.float32), reward)
+
+    s0 = jax.jit(ep.reset)(jax.random.PRNGKey(0), ep._fixed_dev)    # (eager: 30 s on CPU)
+
+    def run(force):
+        s, vx, applied = s0, [], []
+        for _ in range(12):
+            s, _ = step(force, s)
+            vx.append(float(s.d.qvel[0]))
+            applied.append(np.asarray(s.d.xfrc_applied))
+        return np.array(vx), np.array(applied)
+
+    v_push, f_push = run(xf)
+    v_none, f_none = run(jnp.zeros_like(xf))
+    on = np.array([k0 <= k < k1 for k in range(12)])
+    np.testing.assert_array_equal(f_push[on], np.broadcast_to(np.asarray(xf), f_push[on].shape))
+    assert not np.any(f_push[~on]) and not np.any(f_none)
+    np.testing.assert_array_equal(v_push[:k0], v_none[:k0])       # nothing before the window
+    # 40 N for 12 ms on an 8.36 kg robot: ≈ 0.06 m/s more forward velocity of the CoM; the base
+    # (the pushed body) gains at least a good part of it
+    gain = v_push[k1 - 1] - v_none[k1 - 1]
+    assert 0.02 < gain < 0.5, gain
+
+
+# --------------------------------------------------------------------------- compare table
+def _curve(learner, seed, evals, policy="fuzzy", per_update=32, batch=None):
+    n_upd = 10
+    return {"learner": learner, "policy": policy, "seed": seed, "K": 170,
+            "rollouts": [per_update * (u + 1) for u in range(n_upd)],
+            "zmp_rms_mm": batch or [30.0] * n_upd, "return": [0.0] * n_upd,
+            "fell": [1] + [0] * (n_upd - 1), "wall_s": [1.0] * n_upd,
+            "eval_update": [0, 2, 4, 6, 8, 10], "eval_rollouts": [0, 64, 128, 192, 256, 320],
+            "eval_zmp_rms_mm": evals, "eval_fell": [False] * 6}
+
+
+def _result(curves, ctc=40.0):
+    return {"ctc_only": {"zmp_rms_mm": ctc}, "target_zmp_rms_mm": ctc / 2,
+            "budget": {"updates": 10, "rollouts_per_update": 32}, "curves": curves}
+
+
+def test_rollouts_to_target_first_crossing():
+    assert compare.rollouts_to_target([10, 20, 30, 40], [30, 20.0, 25, 5], 20.0) == 20   # ≤ counts
+    assert compare.rollouts_to_target([10, 20], [30, 21], 20.0) is None
+    assert compare.rollouts_to_target([10, 20], [None, 3.0], 20.0) == 20
+
+
+def test_summary_table_medians_ranges_and_ratio():
+    never = [40, 35, 30, 28, 25, 22]
+    curves = [_curve("enac", 0, [40, 19, 15, 10, 9, 8]),       # 64
+              _curve("enac", 1, [40, 30, 20, 12, 10, 9]),      # 128 (= target counts)
+              _curve("enac", 2, never),                        # not reached
+              _curve("reinforce", 0, [40, 30, 25, 21, 20, 18]),  # 256
+              _curve("reinforce", 1, never), _curve("reinforce", 2, never)]
+    rows = {r["learner"]: r for r in compare.summary_table(_result(curves))}
+    e, r = rows["enac"], rows["reinforce"]
+    assert e["to_target"] == [64, 128, None] and e["not_reached"] == 1
+    assert e["to_target_median"] == 128 and e["to_target_range"] == (64, 128)
+    assert r["to_target_median"] is None and r["to_target_range"] == (256, 256)   # 2 of 3: ∞
+    assert e["final_eval_mm"][0] == pytest.approx((8 + 9 + 22) / 3)
+    assert e["final_eval_mm"][1] == pytest.approx(np.std([8, 9, 22]))
+    assert e["falls_train"] == 3 and e["falls_eval"] == 0 and e["budget"] == 320
+    # REINFORCE's median is beyond the budget: the ratio is an upper bound 128 / 320
+    assert e["ratio_vs_reinforce"] == {"value": pytest.approx(0.4), "bound": "<"}
+    assert "ratio_vs_reinforce" not in r
+    md = compare.summary_markdown(_result(curves))
+    assert "| enac | fuzzy | 170 | 13.0 ± 6.4 |" in md and "128 [64–128]" in md
+    assert "not reached [256–256] | 2/3 |" in md and "(fuzzy): < 0.40" in md
+
+    # both reached: the plain ratio of the medians (ENAC 64 vs REINFORCE 256 → 0.25)
+    curves2 = [_curve("enac", 0, [40, 19, 15, 10, 9, 8]),
+               _curve("reinforce", 0, [40, 30, 25, 21, 20, 18])]
+    rows2 = {r["learner"]: r for r in compare.summary_table(_result(curves2))}
+    assert rows2["enac"]["ratio_vs_reinforce"] == {"value": 0.25, "bound": "="}
+    # neither reached; the batch curve variant; policies kept apart
+    curves3 = [_curve("enac", 0, never, batch=[30] * 9 + [19]), _curve("reinforce", 0, never),
+               _curve("enac", 0, [40] + [10] * 5, policy="rbf")]
+    rows3 = compare.summary_table(_result(curves3))
+    assert rows3[0]["ratio_vs_reinforce"] == {"value": None, "bound": "n/a"}
+    assert "ratio_vs_reinforce" not in rows3[2] and rows3[2]["to_target_median"] == 64
+    rows3b = compare.summary_table(_result(curves3), curve="batch")
+    assert rows3b[0]["to_target"] == [320]
+    assert math.isclose(enac_ratio(rows3b), 320 / 320)
+
+
+def enac_ratio(rows):
+    return [r for r in rows if r["learner"] == "enac"][0]["ratio_vs_reinforce"]["value"]
+
+
+def test_compare_resume_refuses_another_config(tmp_path):
+    (tmp_path / "compare.json").write_text(json.dumps(
+        {"config": config.to_dict(_cfg("gait.speed=0.5")), "curves": []}))
+    with pytest.raises(config.ConfigError, match="gait"):
+        compare.run_compare(_cfg(), tmp_path, seeds=1, resume=True, progress=False)
+    with pytest.raises(config.ConfigError, match=r"compare\.learners\[0\]"):
+        compare.run_compare(_cfg(), tmp_path / "x", learners=("ppo",), progress=False)
+    assert not (tmp_path / "x").exists()
+
+
+# --------------------------------------------------------------------------- generalise
+def test_generalise_condition_configs():
+    cfg = _cfg()
+    cs = generalise.condition_configs(cfg, generalise.Settings())
+    assert cs["model"].model_error.seed != cfg.model_error.seed
+    assert cs["model"].model_error.mass_rel == pytest.approx(0.10)
+    assert cs["push"].push.duration > 0 and cs["push"].push.force == (10.0, 5.0)
+    assert (cs["gait"].gait.step_length, cs["gait"].gait.speed) != (cfg.gait.step_length, cfg.gait.speed)
+    walk = cs["ten_steps"]
+    assert [c.gait.window_step for c in walk] == list(range(2, 12))
+    assert all(c.gait.n_steps == 13 and c.model_error == cfg.model_error for c in walk)
+    with pytest.raises(config.ConfigError, match="gait.step_length"):
+        generalise.condition_configs(cfg, generalise.Settings(step_length=5.0))
+    s = {"episodes": 1, "fell": 0, "zmp_rms_x_mm": 3.0, "zmp_rms_y_mm": 4.0, "zmp_rms_mm": 5.0,
+         "zmp_max_x_mm": 9.0, "zmp_max_y_mm": 8.0}
+    md = generalise.markdown({"conditions": {"push": {"learned": s, "ctc_only": dict(s, fell=1),
+                                                      "reduction_vs_ctc": 0.5}}})
+    assert "| push | learned | 3.0 | 4.0 | 5.0 | 9.0 | 8.0 | 0/1 | 50 % |" in md
+    assert "| push | CTC alone | 3.0 | 4.0 | 5.0 | 9.0 | 8.0 | 1/1 |  |" in md
