@@ -12,8 +12,8 @@ CTC-alone rollout of a condition share one program -- the compensator is switche
               duration) during single support;
 ``gait``      a step length and speed it was not trained on (a new reference; θ is reused: the
               ACTOR's parameter count does not depend on the gait);
-``ten_steps`` ``n_walk`` consecutive steps: windows ``window_step`` = 2 .. n_walk + 1 of one plan
-              of ``n_walk + 3`` steps; each window starts from the last state of the one before
+``ten_steps`` ``n_walk`` consecutive steps: windows ``window_step`` = 3 .. n_walk + 2 of one plan
+              of ``n_walk + 5`` steps; each window starts from the last state of the one before
               (the compensator acts at every step; the stance sole alternates).  Consecutive
               windows come from separate inverse-kinematics solves of the same plan, so the
               reference can jump slightly (≈ 1e-4 rad) at a window border.
@@ -156,8 +156,10 @@ def condition_configs(cfg: Config, s: Settings) -> dict:
         "push": R(cfg, push=R(cfg.push, force=tuple(map(float, s.push_force)),
                               start=s.push_start, duration=s.push_duration)),
         "gait": R(cfg, gait=R(cfg.gait, step_length=s.step_length, speed=s.speed)),
-        "ten_steps": [R(cfg, gait=R(cfg.gait, n_steps=s.n_walk + 3, window_step=w))
-                      for w in range(2, s.n_walk + 2)],
+        # windows 3 .. n_walk + 2 of an (n_walk + 5)-step plan: like training's window 3 of 6,
+        # three steps from the plan's end (a window near the end fails the IK: the plan stops)
+        "ten_steps": [R(cfg, gait=R(cfg.gait, n_steps=s.n_walk + 5, window_step=w))
+                      for w in range(3, s.n_walk + 3)],
     }
     from .config import _cross_checks, _check_range
     for name, c in out.items():

@@ -182,8 +182,8 @@ def test_generalise_condition_configs():
     assert cs["push"].push.duration > 0 and cs["push"].push.force == (10.0, 5.0)
     assert (cs["gait"].gait.step_length, cs["gait"].gait.speed) != (cfg.gait.step_length, cfg.gait.speed)
     walk = cs["ten_steps"]
-    assert [c.gait.window_step for c in walk] == list(range(2, 12))
-    assert all(c.gait.n_steps == 13 and c.model_error == cfg.model_error for c in walk)
+    assert [c.gait.window_step for c in walk] == list(range(3, 13))
+    assert all(c.gait.n_steps == 15 and c.model_error == cfg.model_error for c in walk)
     with pytest.raises(config.ConfigError, match="gait.step_length"):
         generalise.condition_configs(cfg, generalise.Settings(step_length=5.0))
     s = {"episodes": 1, "fell": 0, "zmp_rms_x_mm": 3.0, "zmp_rms_y_mm": 4.0, "zmp_rms_mm": 5.0,
