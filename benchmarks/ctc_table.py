@@ -1,6 +1,7 @@
 """CTC alone on MEXONE: each controller form, exact model vs the default mismatch + deviations.
 
-Usage: python benchmarks/ctc_table.py [--config configs/quick.yaml] [--out benchmarks/ctc_table.json]
+Usage: python benchmarks/ctc_table.py [--config configs/quick.yaml] [--forms hybrid,...] [--set k=v ...]
+                                      [--out benchmarks/ctc_table.json]
 """
 import argparse
 import json
@@ -16,6 +17,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default="configs/quick.yaml")
     ap.add_argument("--forms", default="hybrid,projected,paper")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     exact = ["model_error.mass_rel=0", "model_error.com_rel=0", "model_error.inertia_rel=0",
@@ -23,7 +25,7 @@ def main(argv=None):
     rows = []
     for form in a.forms.split(","):
         for name, ov in (("exact, no deviation", exact), ("default mismatch + deviations", [])):
-            cfg = config.load(a.config, ov + [f"controller.form={form}"])
+            cfg = config.load(a.config, a.overrides + ov + [f"controller.form={form}"])
             t = time.time()
             s, _, _ = ctc_summary(cfg)
             s.update(form=form, setting=name, seconds=round(time.time() - t, 1))
@@ -37,7 +39,8 @@ def main(argv=None):
         print("| " + " | ".join(f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k]) for k in keys) + " |")
     if a.out:
         with open(a.out, "w") as fh:
-            json.dump({"device": str(jax.devices()[0]), "config": a.config, "rows": rows}, fh, indent=1)
+            json.dump({"device": str(jax.devices()[0]), "config": a.config, "overrides": a.overrides,
+                       "rows": rows}, fh, indent=1)
 
 
 if __name__ == "__main__":

@@ -4,12 +4,16 @@
     python benchmarks/learning.py [--config configs/gpu.yaml] [--set k=v ...] [--target-frac 0.5]
         [--max-updates N] [--eval-every 1] [--out FILE.json]
 
-The clock starts before the Trainer is built, so model loading, the reference gait, every JIT
-compile (update and evaluation) and the evaluations themselves are all inside the reported time.
 Target: the deterministic (σ = 0) RMS ZMP error of the paper's initial condition (the config's
-fixed deviation) at or below ``target_frac`` × CTC alone's on the same condition. After every
-``eval_every`` updates the current θ is evaluated the same way; the run stops at the first hit or
-after ``max_updates``.
+fixed deviation) at or below ``target_frac`` × CTC alone's on the same condition.
+
+CTC alone's error is a constant of the task (like the paper's CTC curve): it is computed first,
+outside the clock. The clock then starts before the Trainer is built, so model loading, the
+reference gait, the JIT compile of the update and every update are inside the reported time.
+The deterministic error is measured without a second compiled program: with ``train.probe``
+(set here) rollout 0 of every batch runs the ACTOR mean and is left out of the statistics, so
+update u reports the σ = 0 error of θ after u − 1 steps (one update late: conservative).
+The run stops at the first hit or after ``max_updates``.
 
 The paper's sequential loop would run the same rollouts one after another: its time is
 estimated as rollouts-to-target × the wall time of one single-episode rollout (batch 1, compiled,
@@ -37,13 +41,10 @@ def parse_args(argv=None):
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--target-frac", type=float, default=0.5)
     p.add_argument("--max-updates", type=int, default=None, help="default: train.updates")
-    p.add_argument("--eval-every", type=int, default=1)
     p.add_argument("--out", default=None)
     a = p.parse_args(argv)
     if not 0 < a.target_frac < 1:
         p.error("--target-frac: must be in (0, 1)")
-    if a.eval_every < 1:
-        p.error("--eval-every: must be >= 1")
     if not Path(a.config).is_file():
         p.error(f"--config: {a.config}: no such file")
     return a
@@ -65,57 +66,57 @@ def main(argv=None) -> int:
     import numpy as np
 
     from enac_jax.config import ConfigError, load
-    from enac_jax.env import summarize
     from enac_jax.train import Trainer, _to_py
 
     try:
-        cfg = load(a.config, a.overrides)
+        cfg = load(a.config, a.overrides + ["train.probe=true"])
     except ConfigError as e:
         print(f"learning.py: error: {e}", file=sys.stderr)
         return 2
+    if cfg.init.mode != "fixed":
+        print("learning.py: error: init.mode: must be fixed (the target is the paper's single "
+              "initial condition)", file=sys.stderr)
+        return 2
     max_updates = a.max_updates or cfg.train.updates
+    from enac_jax.evaluate import ctc_summary
+    tc = time.perf_counter()
+    ctc_s, _, _ = ctc_summary(cfg)
+    ctc, ctc_fell = ctc_s["zmp_rms_mm"], int(ctc_s["fell"])
+    t_ctc = time.perf_counter() - tc
+    target = a.target_frac * ctc
     t0 = time.perf_counter()
     tr = Trainer(cfg)
     ts = tr.init_state()
     dev = tr.ep._fixed_dev
     k0 = jax.random.PRNGKey(0)
-
-    def det_rms(theta, mode):
-        st, fell, _ = tr.evaluate(theta, k0, mode=mode, record=False, n=1, deviation=dev)
-        s = summarize(jax.device_get(st), jax.device_get(fell), tr.ep.horizon)
-        return s["zmp_rms_mm"], int(s["fell"])
-
-    ctc, ctc_fell = det_rms(ts.theta, "ctc")
-    target = a.target_frac * ctc
     t_setup = time.perf_counter() - t0
     res = dict(complete=False, config=a.config, overrides=a.overrides, device=str(jax.devices()[0]),
                device_count=jax.device_count(), platform=jax.default_backend(),
                host=platform.node(), jax=jax.__version__, date=time.strftime("%Y-%m-%dT%H:%M:%S"),
                batch=tr.batch, K=tr.K, horizon=tr.ep.horizon, learner=cfg.train.learner,
-               import_s=round(t0 - T_IMPORT, 2), setup_s=round(t_setup, 2),
+               import_s=round(tc - T_IMPORT, 2), ctc_s=round(t_ctc, 2), setup_s=round(t_setup, 2),
                ctc_rms_mm=ctc, ctc_fell=ctc_fell, target_frac=a.target_frac, target_mm=target,
                rows=[], reached=False, time_to_target_s=None, rollouts_to_target=None)
-    print(f"CTC alone {ctc:.1f} mm; target {target:.1f} mm; batch {tr.batch}; setup "
-          f"{t_setup:.1f} s (compile of the evaluation included)", file=sys.stderr)
+    print(f"CTC alone {ctc:.1f} mm ({t_ctc:.1f} s, outside the clock); target {target:.1f} mm; "
+          f"batch {tr.batch}; setup {t_setup:.1f} s", file=sys.stderr)
     for u in range(max_updates):
         tu = time.perf_counter()
         ts, m = tr.update(ts)
         m = _to_py(jax.device_get(m))
         t_upd = time.perf_counter() - tu
-        row = dict(update=u, rollouts=(u + 1) * tr.batch, update_s=round(t_upd, 3),
-                   stochastic_rms_mm=m["zmp_rms_mm"], fell=m["fell"], skipped=m["skipped"])
-        if (u + 1) % a.eval_every == 0 or u + 1 == max_updates:
-            rms, fell = det_rms(ts.theta, "mean")
-            row.update(eval_rms_mm=rms, eval_fell=fell)
-        row["elapsed_s"] = round(time.perf_counter() - t0, 3)
+        # the probe of update u measured θ after u steps, i.e. u·batch rollouts of learning
+        row = dict(update=u, rollouts=u * tr.batch, update_s=round(t_upd, 3),
+                   stochastic_rms_mm=m["zmp_rms_mm"], fell=m["fell"], skipped=m["skipped"],
+                   eval_rms_mm=m["probe_rms_mm"], eval_fell=m["probe_fell"],
+                   elapsed_s=round(time.perf_counter() - t0, 3))
         res["rows"].append(row)
         print(f"update {u}: {row['update_s']:.2f} s, stochastic {row['stochastic_rms_mm']:.1f} mm"
-              + (f", σ=0 {row['eval_rms_mm']:.1f} mm" if "eval_rms_mm" in row else "")
+              + f", σ=0 {row['eval_rms_mm']:.1f} mm"
               + f", elapsed {row['elapsed_s']:.1f} s", file=sys.stderr, flush=True)
         _write(a.out, res)
-        if row.get("eval_rms_mm") is not None and row["eval_rms_mm"] <= target and not row["eval_fell"]:
+        if row["eval_rms_mm"] is not None and row["eval_rms_mm"] <= target and not row["eval_fell"]:
             res.update(reached=True, time_to_target_s=row["elapsed_s"],
-                       rollouts_to_target=row["rollouts"], updates_to_target=u + 1)
+                       rollouts_to_target=row["rollouts"], updates_to_target=u)
             break
     # one episode at batch 1 (compiled once here, outside the measured time-to-target)
     one = lambda: jax.block_until_ready(tr.evaluate(ts.theta, k0, mode="stochastic", record=False,
@@ -130,7 +131,7 @@ def main(argv=None) -> int:
     upd = [r["update_s"] for r in res["rows"][1:]] or [res["rows"][0]["update_s"]]
     res["update_s_median_warm"] = statistics.median(upd)
     res["first_update_s"] = res["rows"][0]["update_s"]
-    n = res["rollouts_to_target"] or res["rows"][-1]["rollouts"]
+    n = res["rollouts_to_target"] if res["reached"] else len(res["rows"]) * tr.batch
     res["sequential_estimate_s"] = n * res["single_episode_s"]
     res["complete"] = True
     _write(a.out, res)

@@ -19,6 +19,9 @@ the rate is B × steps / median wall time. Variants:
   ``steps``: per step ACTOR mean + SAM sample + vjp (∇θ log π) + CTC (P1 on the estimated model)
   + MJX + sole forces + ZMP + reward + the ψ, R and episode statistics accumulators.
 * ``ctc``   the same rollout with ``mode="ctc"`` (u = 0, no ACTOR, no SAM): the CTC's share.
+* ``full_projector``  ``full`` with ``controller.closed_form=false``: the stance rows through the
+  general contact projector (42×42 projector, 36×36 solve) instead of the 6×6 closed form — the
+  before/after of that optimisation in the same run.
 * ``dyn``   dynamics evaluations/s at the same batch (``steps`` evaluations per env):
   ``dyn_ours`` = ``enac_jax.dynamics.mass_matrix`` + ``bias_forces`` (pure JAX, CRBA + RNEA);
   ``dyn_mjx_fwd`` = ``mjx.forward`` + ``mjx.full_m`` (what a naive CTC would add per step);
@@ -50,8 +53,8 @@ import sys
 import time
 from pathlib import Path
 
-STEP_VARIANTS = ("bare", "full", "ctc")
-ALL_VARIANTS = ("bare", "full", "ctc", "dyn")
+STEP_VARIANTS = ("bare", "full", "ctc", "full_projector")
+ALL_VARIANTS = ("bare", "full", "ctc", "dyn", "full_projector")
 DYN_ROWS = ("dyn_ours", "dyn_mjx_fwd", "dyn_mjx_smooth")
 REPO = Path(__file__).resolve().parent.parent
 
@@ -78,7 +81,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=None,
                    help="control steps per timed call (default: the episode horizon)")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per measurement (median)")
-    p.add_argument("--variants", default=",".join(ALL_VARIANTS),
+    p.add_argument("--variants", default="bare,full,ctc,dyn",
                    help=f"comma-separated subset of {','.join(ALL_VARIANTS)}")
     p.add_argument("--mujoco-c", action="store_true", help="also run the MuJoCo C + NumPy baseline")
     p.add_argument("--c-steps", type=int, default=2000, help="MuJoCo C steps per process")
@@ -357,6 +360,14 @@ def bench_jax(ep, tr, batches, steps: int, variants, repeats: int = 3, on_row=No
         fns["full"] = make_rollout(ep, tr, steps, "stochastic")
     if "ctc" in variants:
         fns["ctc"] = make_rollout(ep, tr, steps, "ctc")
+    if "full_projector" in variants:
+        import dataclasses
+        from enac_jax.env import Episode
+        from enac_jax.train import Trainer
+        c = ep.cfg
+        c2 = dataclasses.replace(c, controller=dataclasses.replace(c.controller, closed_form=False))
+        ep2 = Episode(c2, reference=ep.ref)
+        fns["full_projector"] = make_rollout(ep2, Trainer(c2, ep2), steps, "stochastic")
     if "dyn" in variants:
         fns["dyn_ours"] = make_dyn_ours(ep, steps)
         fns["dyn_mjx_fwd"] = make_dyn_mjx_fwd(ep, steps)
@@ -365,7 +376,7 @@ def bench_jax(ep, tr, batches, steps: int, variants, repeats: int = 3, on_row=No
         for name, fn in fns.items():
             if name == "bare":
                 args = (broadcast(s0.d, B),)
-            elif name in ("full", "ctc"):
+            elif name in ("full", "ctc", "full_projector"):
                 args = rollout_inputs(ep, tr, B)
             elif name == "dyn_mjx_fwd":
                 args = (broadcast(s0.d, B),) + dyn_inputs(ep, s0, B)

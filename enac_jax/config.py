@@ -99,6 +99,9 @@ class ControllerConfig:
     contacts: Literal["reference", "measured", "stance", "blend"] = "stance"
     blend_gain: float = f(3.0, lo=0.0)          # "blend": weight = gain × planned load share
     contact_eps: float = f(1e-9, lo=0.0)        # regularisation of the contact projector
+    # contacts "stance": the projected rows in closed form (one 6×6 solve, controller.stance_torque)
+    # instead of the general projector (42×42 projector, 36×36 solve); same τ, kept for benchmarks
+    closed_form: bool = True
 
 
 @dataclass(frozen=True)
@@ -188,6 +191,10 @@ class TrainConfig:
     checkpoint_every: int = f(10, lo=1)
     eval_episodes: int = f(4, lo=1)
     learner: Literal["enac", "reinforce", "pi2", "pi2cma", "cmaes"] = "enac"
+    # ENAC: rollout 0 of every batch runs the ACTOR mean (σ = 0) and is left out of the
+    # statistics; its RMS ZMP error is the metric probe_rms_mm (the deterministic error of θ before
+    # the update, from the batch's initial deviation) without a second compiled program
+    probe: bool = False
 
 
 @dataclass(frozen=True)
@@ -376,6 +383,10 @@ def _cross_checks(cfg: Config) -> None:
             raise ConfigError(f"compare.policies[{i}]: {name!r} is not one of {', '.join(kinds)}")
     if len(cfg.push.force) != 2:
         raise ConfigError("push.force: expected 2 numbers (world x, y) [N]")
+    if cfg.train.probe and (cfg.train.learner != "enac" or cfg.enac.mode != "batched"
+                            or cfg.enac.batch_size < 2):
+        raise ConfigError("train.probe: needs train.learner enac, enac.mode batched and "
+                          "enac.batch_size >= 2")
     if cfg.gait.window_step >= cfg.gait.n_steps - 1:
         raise ConfigError("gait.window_step: must be < gait.n_steps - 1")
     ctrl = cfg.sim.timestep * cfg.sim.substeps

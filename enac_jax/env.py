@@ -194,7 +194,9 @@ class Episode:
         p1 = ctl.computed_torque(sp, gains, mx, self.mx_hat, d, self._q0[k], self._dq0[k],
                                  self._ddq0[k], in_contact, form=self.cfg.controller.form,
                                  contact_eps=self.cfg.controller.contact_eps,
-                                 double_support=self._phase[k] == 1)
+                                 double_support=self._phase[k] == 1,
+                                 stance=(self.stance if self.cfg.controller.contacts == "stance"
+                                         and self.cfg.controller.closed_form else None))
         tau = p1.at[jnp.asarray(sp.comp_index)].add(u)
         tau = jnp.clip(tau, -self._lim, self._lim)
         d = d.replace(ctrl=tau)
@@ -241,11 +243,12 @@ class Episode:
     # ------------------------------------------------------------------ rollout
     def rollout(self, key, reward_fn, actor_apply=None, theta=None, sigma_fn=None,
                 mode: str = "stochastic", gamma: float = 1.0, record: bool = False,
-                deviation=None):
+                deviation=None, explore=None):
         """One episode. mode: 'stochastic' (SAM sampling, ψ and R), 'mean' (σ = 0), 'ctc' (u = 0).
 
         Returns (psi, R, stats: EpisodeStats, fell, traj) where traj holds per-step records if
-        ``record`` else None. Pure; vmap over ``key`` for a batch.
+        ``record`` else None. Pure; vmap over ``key`` for a batch. explore (stochastic mode): a
+        scalar multiplying the exploration noise (0: the mean action; ψ is then meaningless).
         """
         k_reset, k_run = jax.random.split(key)
         s0 = self.reset(k_reset, deviation)
@@ -272,7 +275,8 @@ class Episode:
                     mu, vjp = jax.vjp(lambda th: actor_apply(th, x), theta)
                     sigma = sigma_fn(s.r)
                     eps = jax.random.normal(kk, mu.shape, mu.dtype)
-                    u = jnp.where(decide, mu + sigma * eps, u_prev)
+                    noise = sigma * eps if explore is None else explore * sigma * eps
+                    u = jnp.where(decide, mu + noise, u_prev)
                     (g,) = vjp(eps / sigma)          # ∇θ log π = J_μᵀ (u − μ)/σ²
                     g = jnp.where(decide, g, 0.0)
             was_live = ~s.done
