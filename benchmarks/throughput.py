@@ -333,6 +333,14 @@ def measure(fn, args, repeats: int = 3) -> dict:
                             + ma.temp_size_in_bytes - ma.alias_size_in_bytes)
     except Exception:
         pass
+    cost = {}
+    try:   # XLA's static estimate; a while loop (the scan, the solver) counts its body once
+        ca = compiled.cost_analysis()
+        ca = ca[0] if isinstance(ca, (list, tuple)) else ca
+        cost = {"cost_flops": float(ca.get("flops", 0.0)),
+                "cost_bytes": float(ca.get("bytes accessed", 0.0))}
+    except Exception:
+        pass
     t0 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
     first_s = time.perf_counter() - t0
@@ -345,7 +353,7 @@ def measure(fn, args, repeats: int = 3) -> dict:
         del out
     _, peak = device_memory()
     return dict(compile_s=compile_s, warmup_s=first_s, times_s=times,
-                median_s=statistics.median(times), xla_bytes=xla_bytes, peak_bytes=peak)
+                median_s=statistics.median(times), xla_bytes=xla_bytes, peak_bytes=peak, **cost)
 
 
 def bench_jax(ep, tr, batches, steps: int, variants, repeats: int = 3, on_row=None,
@@ -387,6 +395,9 @@ def bench_jax(ep, tr, batches, steps: int, variants, repeats: int = 3, on_row=No
             try:
                 m = measure(fn, args, repeats)
                 row.update(m, rate=B * steps / m["median_s"])
+                if m.get("cost_flops"):   # the scan body = one step of B envs (see measure)
+                    row.update(flops_per_env_step=m["cost_flops"] / B,
+                               bytes_per_env_step=m["cost_bytes"] / B)
             except Exception as e:  # e.g. out of device memory at a large batch: keep going
                 row.update(rate=None, error=f"{type(e).__name__}: {str(e).splitlines()[0][:300]}")
             del args
