@@ -48,6 +48,8 @@ def _parser():
     c.add_argument("--resume", action="store_true",
                    help="keep the finished runs of OUT/compare.json, run the missing ones")
     c.add_argument("--no-progress", action="store_true")
+    c.add_argument("--vmap-seeds", action="store_true",
+                   help="run all seeds of a learner × policy as one vmapped program (GPU)")
     c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     gz = sub.add_parser("generalise", help="σ=0 learned policy vs CTC alone on unseen conditions")
     gz.add_argument("--run", required=True)
@@ -159,7 +161,7 @@ def _dispatch(args) -> int:
                 raise ConfigError(f"{flag}: must be >= 1, got {v}")
         run_compare(cfg, Path(args.out), learners=split(args.learners),
                     policies=split(args.policies), seeds=args.seeds, eval_every=args.eval_every,
-                    progress=not args.no_progress, resume=args.resume)
+                    progress=not args.no_progress, resume=args.resume, vmap_seeds=args.vmap_seeds)
         return 0
     if args.cmd == "generalise":
         from .generalise import main as generalise_main

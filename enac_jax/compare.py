@@ -56,8 +56,81 @@ def _key(c):
     return (c["learner"], c["policy"], int(c["seed"]))
 
 
+def vmapped_seeds(tr, seeds):
+    """(update, evaluate, state) running every seed of one learner × policy as ONE program.
+
+    The TrainStates of the seeds are stacked on a leading axis and ``Trainer._update`` (or
+    ``_update_baseline``) is ``jax.vmap``-ed over it inside one ``jax.jit``; inside, each seed's
+    rollouts still go through ``distributed.batch_map`` (batch axis sharded over the mesh), so a
+    seed axis × batch axis program covers S × batch rollouts per call.  The σ = 0 evaluation is
+    the same vmap of ``Trainer._evaluate`` over the seeds' θ.  Same numbers as the seed-by-seed
+    loop up to float32 reassociation (``tests/test_compare.py``).
+    """
+    import jax.numpy as jnp
+    from . import distributed
+    fn = tr._update if tr.learner is None else tr._update_baseline
+    states = [tr.init_state().replace(key=jax.random.PRNGKey(int(s))) for s in seeds]
+    ts = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states)
+    update = distributed.on_mesh(jax.jit(jax.vmap(fn)), tr.mesh)
+    dev = tr.ep._fixed_dev
+    k0 = jax.random.PRNGKey(0)
+
+    def ev(theta):
+        st, fell, _ = tr._evaluate(theta, k0, mode="mean", record=False, n=1, deviation=dev)
+        return st, fell
+    evaluate = distributed.on_mesh(jax.jit(jax.vmap(ev)), tr.mesh)
+    return update, evaluate, ts
+
+
+def _eval_rows(st, fell):
+    """Per seed (RMS ZMP [mm], fell) from vmapped EpisodeStats of shape (S, 1)."""
+    st = jax.device_get(st)
+    n = np.maximum(np.asarray(st.n)[:, 0], 1.0)
+    r = 1e3 * np.sqrt((np.asarray(st.sx2)[:, 0] + np.asarray(st.sy2)[:, 0]) / n)
+    return [(float(v), bool(f)) for v, f in zip(r, np.asarray(fell)[:, 0])]
+
+
+def _run_vmapped(tr, learner, pol, seeds, cfg, eval_every, bar=None):
+    """Curves of every seed in ``seeds`` from one vmapped program (see :func:`vmapped_seeds`)."""
+    update, evaluate, ts = vmapped_seeds(tr, seeds)
+    curves = [{"learner": learner, "policy": pol, "seed": int(s), "K": tr.K, "vmapped_seeds": len(seeds),
+               "rollouts": [], "zmp_rms_mm": [], "return": [], "fell": [], "wall_s": [],
+               "eval_update": [], "eval_rollouts": [], "eval_zmp_rms_mm": [], "eval_fell": []}
+              for s in seeds]
+
+    def do_eval(u):
+        for c, (z, fl) in zip(curves, _eval_rows(*evaluate(ts.theta))):
+            c["eval_update"].append(u)
+            c["eval_rollouts"].append(u * tr.batch)
+            c["eval_zmp_rms_mm"].append(z)
+            c["eval_fell"].append(fl)
+
+    t_run = time.time()
+    do_eval(0)
+    for u in range(cfg.train.updates):
+        t0 = time.time()
+        ts, m = update(ts)
+        m = jax.device_get(m)
+        dt = time.time() - t0
+        for i, c in enumerate(curves):
+            c["rollouts"].append((u + 1) * tr.batch)
+            c["zmp_rms_mm"].append(float(m["zmp_rms_mm"][i]))
+            c["return"].append(float(m["ret"][i]))
+            c["fell"].append(int(m["fell"][i]))
+            c["wall_s"].append(dt)    # the whole seed batch: the update of all seeds at once
+        if (u + 1) % eval_every == 0 or u + 1 == cfg.train.updates:
+            do_eval(u + 1)
+        if bar is not None:
+            bar.set_description(f"{learner}/{pol}/{len(seeds)} seeds")
+            bar.update(len(seeds))
+    for c in curves:
+        c["seconds"] = time.time() - t_run
+    return curves
+
+
 def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seeds=None,
-                eval_every=None, progress: bool = True, resume: bool = False) -> dict:
+                eval_every=None, progress: bool = True, resume: bool = False,
+                vmap_seeds: bool = False) -> dict:
     """Run the study into ``out`` (see the module docstring); returns the result dict.
 
     ``learners`` / ``policies`` / ``seeds`` / ``eval_every`` default to ``cfg.compare``; seeds are
@@ -106,6 +179,23 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
         bar = tqdm(total=total, desc="compare", unit="upd", file=sys.stderr)
     evaluators = {}
     trainers = {}
+    if vmap_seeds:    # one program per learner × policy, every missing seed at once
+        groups = {}
+        for learner, pol, seed in todo:
+            groups.setdefault((learner, pol), []).append(seed)
+        todo = []
+        for (learner, pol), ss in groups.items():
+            tr = Trainer(_cfg_for(cfg, learner, pol), ep)
+            result["budget"]["rollouts_per_update"] = tr.batch
+            cs = _run_vmapped(tr, learner, pol, ss, cfg, eval_every, bar)
+            result["curves"].extend(cs)
+            _write_json(result, path)
+            del tr
+            if progress:
+                for c in cs:
+                    print(f"{learner}/{pol}/seed {c['seed']}: σ=0 RMS ZMP {c['eval_zmp_rms_mm'][0]:.1f}"
+                          f" -> {c['eval_zmp_rms_mm'][-1]:.1f} mm, {c['seconds']:.0f} s (vmapped)",
+                          file=sys.stderr)
     for learner, pol, seed in todo:
         cl = _cfg_for(cfg, learner, pol)
         if (learner, pol) not in trainers:

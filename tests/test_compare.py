@@ -192,3 +192,20 @@ def test_generalise_condition_configs():
                                                       "reduction_vs_ctc": 0.5}}})
     assert "| push | learned | 3.0 | 4.0 | 5.0 | 9.0 | 8.0 | 0/1 | 50 % |" in md
     assert "| push | CTC alone | 3.0 | 4.0 | 5.0 | 9.0 | 8.0 | 1/1 |  |" in md
+
+
+# --------------------------------------------------------------------------- seeds as one program
+def test_vmapped_seeds_equal_the_seed_by_seed_updates():
+    """Two seeds of ENAC as ONE vmapped program (compare --vmap-seeds) = each seed's own update
+    (the test_train shapes: that program comes from the cache), up to float32 reassociation."""
+    cfg = _cfg()
+    tr = train.Trainer(cfg)
+    update, _, ts = compare.vmapped_seeds(tr, [0, 3])
+    ts1, m = update(ts)
+    for i, seed in enumerate([0, 3]):
+        s, mi = tr.update(tr.init_state().replace(key=jax.random.PRNGKey(seed)))
+        np.testing.assert_allclose(np.asarray(ts1.theta[i]), np.asarray(s.theta), rtol=2e-4, atol=2e-5)
+        np.testing.assert_array_equal(np.asarray(ts1.key[i]), np.asarray(s.key))
+        for k in ("ret", "zmp_rms_mm"):
+            np.testing.assert_allclose(float(m[k][i]), float(mi[k]), rtol=1e-4)
+    assert not np.allclose(np.asarray(ts1.theta[0]), np.asarray(ts1.theta[1]))  # seeds differ
