@@ -69,7 +69,10 @@ def triangular(x, a, b, c, left_shoulder=None, right_shoulder=None):
 
     All arguments broadcast against each other.  Values are in [0, 1]; degenerate widths never
     divide by zero (the denominators are replaced by 1 inside ``jnp.where`` before dividing), so
-    both the value and its gradients w.r.t. x, a, b, c are finite everywhere.  At the kinks
+    both the value and its gradients w.r.t. x, a, b, c are finite everywhere.  A width that is
+    positive but below ``2**10 · sqrt(tiny)`` of the dtype (float32: 1.1e-16) counts as a zero
+    width for the ramp (the crisp step above; a shoulder is still inferred only from a == b /
+    b == c): dividing by it would make the gradient overflow to ±inf.  At the kinks
     (x = a, b, c) the gradient is one of the one-sided derivatives (or their mean at ties), as
     usual for piecewise-linear functions in JAX.
     """
@@ -80,11 +83,24 @@ def triangular(x, a, b, c, left_shoulder=None, right_shoulder=None):
     has_right = right_w > 0
     ls = ~has_left if left_shoulder is None else jnp.asarray(left_shoulder, bool)
     rs = ~has_right if right_shoulder is None else jnp.asarray(right_shoulder, bool)
-    rise = jnp.where(has_left, (x - a) / jnp.where(has_left, left_w, 1.0), (x >= b).astype(x.dtype))
-    fall = jnp.where(has_right, (c - x) / jnp.where(has_right, right_w, 1.0), (x <= b).astype(x.dtype))
+    # a ramp needs width > _min_width: below it the VJP of (x - a) / w, which forms 1 / w**2,
+    # overflows (w**2 underflows), so such a side is the crisp step of a zero width instead
+    # (shoulders are still inferred from width == 0 alone)
+    w_min = _min_width(x.dtype)
+    ramp_left = left_w > w_min
+    ramp_right = right_w > w_min
+    rise = jnp.where(ramp_left, (x - a) / jnp.where(ramp_left, left_w, 1.0), (x >= b).astype(x.dtype))
+    fall = jnp.where(ramp_right, (c - x) / jnp.where(ramp_right, right_w, 1.0), (x <= b).astype(x.dtype))
     rise = jnp.where(ls, 1.0, rise)
     fall = jnp.where(rs, 1.0, fall)
     return jnp.clip(jnp.minimum(rise, fall), 0.0, 1.0)
+
+
+def _min_width(dtype) -> float:
+    """Smallest ramp width :func:`triangular` differentiates as a ramp: 2**10 · sqrt(tiny) of the
+    dtype (float32: 1.1e-16, float64: 1.5e-151), so 1 / width**2 stays a normal number, at least
+    2**20 below the largest one, and cotangent · (x − a) · width**-2 stays finite."""
+    return float(np.sqrt(np.finfo(dtype).tiny)) * 2.0 ** 10
 
 
 def _promote(*xs):

@@ -147,12 +147,18 @@ class Trainer:
                                ridge=e.ridge, forgetting=e.forgetting, gate_eps=e.gate_eps,
                                w_ref=ts.w_ref, optimizer=self.optimizer,
                                post_step_decay=e.post_step_decay)
-        new = TrainState(theta=res.theta, opt_state=res.opt_state, stats=res.stats, w_ref=res.w_ref,
+        # a skipped update keeps θ, the optimizer state, the statistics and w_ref as they were
+        # (enac_update with an all-zero mask would still step on the carried statistics); the
+        # key and the update counter advance
+        keep = lambda old, upd: jax.tree_util.tree_map(lambda a, b: jnp.where(skip, a, b), old, upd)
+        theta, opt_state, stats, w_ref = keep((ts.theta, ts.opt_state, ts.stats, ts.w_ref),
+                                              (res.theta, res.opt_state, res.stats, res.w_ref))
+        new = TrainState(theta=theta, opt_state=opt_state, stats=stats, w_ref=w_ref,
                          key=key, update=ts.update + 1, lstate=ts.lstate)
         m = _episode_metrics(st, fell, mask)
         m.update(w_norm=jnp.linalg.norm(jnp.where(jnp.isfinite(res.w), res.w, 0.0)),
-                 gate_angle=res.angle, stepped=res.stepped, fall_fraction=fall_frac, skipped=skip,
-                 theta_norm=jnp.linalg.norm(res.theta), J=res.J)
+                 gate_angle=res.angle, stepped=res.stepped & ~skip, fall_fraction=fall_frac,
+                 skipped=skip, theta_norm=jnp.linalg.norm(theta), J=res.J)
         return new, m
 
     def _update_baseline(self, ts: TrainState):
@@ -180,11 +186,14 @@ class Trainer:
             ls = L.update(ts.lstate, psi, R, mask.astype(jnp.float32))
         else:
             ls = L.update(ts.lstate, thetas, R, mask.astype(jnp.float32))
-        new = ts.replace(theta=ls.theta, lstate=ls, key=key, update=ts.update + 1)
+        # a skipped update keeps the learner's state (and θ); the key and the counter advance
+        ls = jax.tree_util.tree_map(lambda a, b: jnp.where(skip, a, b), ts.lstate, ls)
+        theta = jnp.where(skip, ts.theta, ls.theta)
+        new = ts.replace(theta=theta, lstate=ls, key=key, update=ts.update + 1)
         m = _episode_metrics(st, fell, mask)
         z = jnp.zeros((), jnp.float32)
-        m.update(w_norm=z, gate_angle=z, stepped=ls.stepped, fall_fraction=fall_frac, skipped=skip,
-                 theta_norm=jnp.linalg.norm(ls.theta), J=z)
+        m.update(w_norm=z, gate_angle=z, stepped=ls.stepped & ~skip, fall_fraction=fall_frac,
+                 skipped=skip, theta_norm=jnp.linalg.norm(theta), J=z)
         return new, m
 
     def _evaluate(self, theta, key, mode="mean", record=False, n=1, deviation=None):
@@ -249,24 +258,85 @@ def _ckpt_manager(out: Path):
     return ocp.CheckpointManager((out / "checkpoints").absolute(), options=opts)
 
 
-def _save(mgr, ts: TrainState, step: int):
+def _save(mgr, ts: TrainState, step: int) -> bool:
+    """Orbax save of ``step``, then its checksum file ``checkpoints/<step>.sha256`` (written
+    atomically once the save has finished); checksum files of steps Orbax has deleted
+    (``max_to_keep``) are removed.  Returns whether Orbax saved the step."""
     import orbax.checkpoint as ocp
-    mgr.save(step, args=ocp.args.StandardSave(jax.device_get(ts)))
+    host = jax.device_get(ts)
+    saved = bool(mgr.save(step, args=ocp.args.StandardSave(host)))
     mgr.wait_until_finished()
+    if jax.process_index() != 0:      # Orbax writes from the primary process; so do we
+        return saved
+    d = Path(mgr.directory)
+    if saved:
+        tmp = d / f"{step}.sha256.tmp"
+        with open(tmp, "w") as fh:
+            fh.write(_checksum(host) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, d / f"{step}.sha256")
+    else:
+        print(f"warning: checkpoint {step} not saved (Orbax skipped it: a step >= {step} exists "
+              f"in {d})", file=sys.stderr)
+    for f in d.glob("*.sha256*"):     # stale: the step folder is gone (or a leftover tmp file)
+        if f.name.endswith(".tmp") or not (d / f.name.split(".")[0]).is_dir():
+            f.unlink(missing_ok=True)
+    return saved
+
+
+def _checksum(ts) -> str:
+    """sha256 over every leaf of a (host) TrainState, in pytree leaf order: index, dtype, shape
+    and the raw bytes of each leaf."""
+    import hashlib
+    h = hashlib.sha256()
+    for i, x in enumerate(jax.tree_util.tree_leaves(ts)):
+        x = np.ascontiguousarray(np.asarray(x))
+        h.update(f"{i}:{x.dtype.str}:{x.shape};".encode())
+        h.update(x.tobytes())
+    return h.hexdigest()
 
 
 def restore_state(out: Path, template: TrainState, step=None):
-    """Latest (or given) complete checkpoint of a run; falls back to older ones if one is bad."""
+    """Latest (or given) complete checkpoint of a run; falls back to older ones if one is bad.
+
+    A step is bad when Orbax cannot restore it or when the restored state does not match the
+    step's checksum file (``checkpoints/<step>.sha256``, written by :func:`_save`).  A step without
+    a checksum file (a run saved before checksums existed, or a kill between the finished Orbax
+    save and the checksum write) is accepted with a warning that it was not verified.  Each step
+    is tried with a fresh CheckpointManager: a failed restore can leave a manager unusable for
+    every other step."""
     import orbax.checkpoint as ocp
-    mgr = _ckpt_manager(out)
-    steps = sorted(mgr.all_steps(), reverse=True) if step is None else [step]
+    d = (Path(out) / "checkpoints").absolute()
+    if step is None:
+        mgr = _ckpt_manager(out)
+        steps = sorted(mgr.all_steps(), reverse=True)
+        mgr.close()
+    else:
+        steps = [step]
+    tmpl = jax.device_get(template)
     for s in steps:
+        mgr = _ckpt_manager(out)
         try:
-            ts = mgr.restore(s, args=ocp.args.StandardRestore(jax.device_get(template)))
-            return ts, int(s)
+            ts = mgr.restore(s, args=ocp.args.StandardRestore(tmpl))
+            why = None
         except Exception as e:  # a truncated or corrupted checkpoint: try the previous one
-            print(f"warning: checkpoint {s} unreadable ({type(e).__name__}); trying an older one",
-                  file=sys.stderr)
+            why = type(e).__name__
+        finally:
+            mgr.close()
+        if why is None:
+            f = d / f"{s}.sha256"
+            if not f.exists():
+                print(f"warning: checkpoint {s} has no checksum file ({f.name}); restored "
+                      "unverified", file=sys.stderr)
+                return ts, int(s)
+            try:
+                if f.read_text().strip() == _checksum(ts):
+                    return ts, int(s)
+                why = "checksum mismatch"
+            except (OSError, UnicodeDecodeError) as e:
+                why = f"checksum file: {type(e).__name__}"
+        print(f"warning: checkpoint {s} unreadable ({why}); trying an older one", file=sys.stderr)
     return None, None
 
 
@@ -315,6 +385,23 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
             if metrics_path.exists() else []
         rows = [r for r in rows if r["update"] < start]
         metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+        # step folders newer than the restored step are unreadable (restore_state fell back past
+        # them); Orbax would skip every save until a newer step than those exists, so move them
+        # out of checkpoints/ (kept for inspection) before training continues
+        ck = out / "checkpoints"
+        bad = sorted((p for p in ck.iterdir() if p.name.isdigit() and int(p.name) > start),
+                     key=lambda p: int(p.name)) if ck.is_dir() else []
+        if bad:
+            aside = out / "checkpoints_unreadable"
+            aside.mkdir(exist_ok=True)
+            for p in bad:
+                dst = aside / p.name
+                if dst.exists():
+                    shutil.rmtree(dst) if dst.is_dir() else dst.unlink()
+                os.replace(p, dst)
+                (ck / f"{p.name}.sha256").unlink(missing_ok=True)
+            print(f"warning: unreadable checkpoints {', '.join(p.name for p in bad)} moved to "
+                  f"{aside}; resuming from update {start}", file=sys.stderr)
     else:
         dump(cfg, out / "config.yaml")
         (out / MARKER).write_text(json.dumps(_env_info(cfg), indent=1))
@@ -336,12 +423,14 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
                 t0 = time.time()
                 new_ts, m = tr.update(ts)
                 m = _to_py(jax.device_get(m))
-                ts = new_ts
                 m["update"] = u
                 m["episodes"] = (u + 1) * tr.batch
                 m["wall_s"] = time.time() - t0
                 fh.write(json.dumps(m) + "\n")
                 fh.flush()
+                # only now, with row u on disk: a SIGINT before this line saves update u's input
+                # state (row u is dropped and recomputed on resume), never a state without its row
+                ts = new_ts
                 if m.get("skipped"):
                     print(f"warning: update {u}: {m['fall_fraction']:.0%} of rollouts fell; θ kept",
                           file=sys.stderr)
@@ -394,10 +483,26 @@ def load_run(run: str | Path):
 
 
 def resume_config_check(run: Path, cfg: Config, force: bool) -> Config:
+    """Refuse to resume ``run`` with a config that differs from its ``config.yaml`` (but in
+    ``train.updates``) unless ``force``.  When it proceeds with any difference, ``config.yaml`` is
+    rewritten (atomically) with ``cfg`` and the changed keys are printed, so that ``load_run`` and
+    ``eval`` rebuild the run from the config it is trained on from now on."""
+    run = Path(run)
     saved = load(run / "config.yaml")
-    changed = [k for k in diff(saved, cfg) if k != "train.updates"]
+    keys = diff(saved, cfg)
+    changed = [k for k in keys if k != "train.updates"]
     if changed and not force:
         raise ConfigError(f"{run}: config differs from the run's ({', '.join(changed)}); use --force")
+    if keys:
+        def value(c, k):
+            for part in k.split("."):
+                c = getattr(c, part)
+            return c
+        tmp = run / "config.yaml.tmp"
+        dump(cfg, tmp)
+        os.replace(tmp, run / "config.yaml")
+        print("resume: config.yaml updated: " + ", ".join(
+            f"{k} {value(saved, k)!r} -> {value(cfg, k)!r}" for k in keys), file=sys.stderr)
     return cfg
 
 

@@ -101,21 +101,35 @@ def test_triangular_in_unit_interval(x, abc, ls, rs):
     for mu in (_tri(x, a, b, c), _tri_flags(x, a, b, c, ls, rs)):
         mu = float(mu)
         assert 0.0 <= mu <= 1.0, (x, a, b, c, ls, rs, mu)
-    widths = (float(b) - float(a), float(c) - float(b))
-    if all(w == 0 or w >= 1e-18 for w in widths):      # tiny widths: see the xfail test below
-        g = _tri_grad(np.float32(x), a, b, c)
-        assert all(np.isfinite(float(v)) for v in g), (x, a, b, c, g)
+    g = _tri_grad(np.float32(x), a, b, c)
+    assert all(np.isfinite(float(v)) for v in g), (x, a, b, c, g)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "library bug, enac_jax/fuzzy.py triangular: the docstring promises finite gradients w.r.t. "
-    "x, a, b, c everywhere, but for a width 0 < c - b (or b - a) below ~1e-19 the VJP of "
-    "(c - x) / (c - b) forms (c - x) / (c - b)**2, whose float32 square underflows: d/db = +inf, "
-    "d/dc = -inf (true values ~ ±1/width, finite), e.g. x=5e-21, a=b=0, c=1e-20"))
 @pytest.mark.parametrize("w", [1e-19, 1e-20, 1.334957e-31])
 def test_triangular_gradient_finite_for_tiny_widths(w):
+    """Fixed bug: for 0 < width < ~1e-19 the VJP of (c - x) / (c - b) formed 1 / (c - b)**2, whose
+    float32 square underflowed (d/db = +inf, d/dc = -inf at x=5e-21, a=b=0, c=1e-20). Widths below
+    fuzzy._min_width are now the crisp step of a zero width."""
     g = _tri_grad(np.float32(w / 2), np.float32(0), np.float32(0), np.float32(w))
     assert all(np.isfinite(float(v)) for v in g), g
+
+
+_tiny_w = st.floats(1e-38, 1e-14, allow_nan=False).map(np.float32)
+
+
+@FAST
+@given(x=st.one_of(f32(-2e3, 2e3), f32(-1e-14, 1e-14)), w1=st.one_of(st.just(np.float32(0)), _tiny_w),
+       w2=st.one_of(st.just(np.float32(0)), _tiny_w), ls=st.booleans(), rs=st.booleans())
+def test_triangular_tiny_widths_finite_gradients(x, w1, w2, ls, rs):
+    """Widths down to 1e-38 around a peak at 0: values in [0, 1], every gradient finite, with and
+    without shoulder flags; at and above fuzzy._min_width a side is still a ramp."""
+    a, b, c = -w1, np.float32(0), w2
+    for mu in (_tri(x, a, b, c), _tri_flags(x, a, b, c, ls, rs)):
+        assert 0.0 <= float(mu) <= 1.0, (x, a, b, c, mu)
+    g = _tri_grad(np.float32(x), a, b, c)
+    assert all(np.isfinite(float(v)) for v in g), (x, a, b, c, g)
+    if w2 > fuzzy._min_width(np.float32) and 0 < x < w2:          # on the falling ramp
+        assert float(_tri(x, a, b, c)) == pytest.approx(float((w2 - x) / w2), rel=1e-5)
 
 
 _TINY = float(np.finfo(np.float32).tiny)

@@ -363,17 +363,19 @@ def test_injected_faults_masked_out_of_enac(injected, trainer1):
         assert all(np.isfinite(float(v)) for v in m.values()), m
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "library bug, enac_jax/train.py Trainer._update: a skipped update (fall_fraction > "
-    "enac.max_fall_fraction) only zeroes the mask ('mask = ok & ~skip') and still takes "
-    "'theta=res.theta' from enac.enac_update, which steps on the statistics carried from earlier "
-    "updates (post_step_decay > 0, quick.yaml: 0.9; n > 0, gate open), so θ changes although "
-    "metrics say skipped and stderr says 'θ kept'"))
 def test_skipped_update_keeps_theta(injected):
+    """Fixed bug: a skipped update only zeroed the mask, and enac.enac_update still stepped on the
+    statistics carried from earlier updates (post_step_decay > 0, n > 0, gate open)."""
     ts1, ts2, m2 = injected["ts1"], injected["ts2"], injected["m2"]
-    assert bool(m2["skipped"])
+    assert bool(m2["skipped"]) and not bool(m2["stepped"])
     np.testing.assert_array_equal(np.asarray(ts2.theta), np.asarray(ts1.theta))
     assert _leaves_equal(ts2.opt_state, ts1.opt_state)
+    assert _leaves_equal(ts2.stats, ts1.stats) and _leaves_equal(ts2.w_ref, ts1.w_ref)
+    assert float(ts1.stats.n) > 0                        # there were carried statistics to step on
+    # the key and the update counter still advance
+    assert int(ts2.update) == int(ts1.update) + 1
+    assert not np.array_equal(np.asarray(ts2.key), np.asarray(ts1.key))
+    assert float(m2["theta_norm"]) == pytest.approx(float(np.linalg.norm(np.asarray(ts1.theta))))
 
 
 # --------------------------------------------------------------------------- bad input (in-process CLI)
@@ -522,15 +524,12 @@ def test_leftover_tmp_dir_of_a_killed_save_is_ignored(run_copy, trainer1):
     assert step == 3 and _leaves_equal(ts, good3)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "library bug, enac_jax/train.py restore_state: one CheckpointManager is reused for the "
-    "fallback loop; after a failed restore of a step whose item folder is missing, every older "
-    "step fails too ('Must provide `args` of type `Composite` when dealing with multiple "
-    "checkpointable objects'), so it returns (None, None): --resume restarts from update 0 and "
-    "empties metrics.jsonl, load_run says 'no readable checkpoint' (a fresh manager restores step 2)"))
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 @pytest.mark.parametrize("how", ["delete_item_folder", "empty_step_folder"])
-def test_corrupt_latest_step_folder_falls_back(run_copy, trainer1, capfd, how):
+def test_corrupt_latest_step_folder_falls_back(run_a, run_copy, trainer1, capfd, how):
+    """Fixed bug: one CheckpointManager was reused for the fallback loop, and after the failed
+    restore of a step without its item folder every older step failed too. Then a resume from
+    step 2 must not get stuck behind the broken step 3 (Orbax skips saves older than its newest)."""
     d = run_copy / "checkpoints" / "3"
     tmpl = trainer1.init_state()
     good2, _ = train.restore_state(run_copy, tmpl, step=2)
@@ -540,17 +539,27 @@ def test_corrupt_latest_step_folder_falls_back(run_copy, trainer1, capfd, how):
         shutil.rmtree(d)
         d.mkdir()
     ts, step = train.restore_state(run_copy, tmpl)
-    assert step == 2 and _leaves_equal(ts, good2), capfd.readouterr().err
+    err = capfd.readouterr().err
+    assert step == 2 and _leaves_equal(ts, good2), err
+    assert "warning: checkpoint 3 unreadable" in err, err
+    # --resume (in-process, the same compiled update): the broken step 3 is moved aside, update
+    # 2 is recomputed and saved as a new step 3, equal to the uninterrupted run's
+    _train_in_process(trainer1, config.load(run_copy / "config.yaml"), run_copy, resume=True)
+    err = capfd.readouterr().err
+    assert "unreadable checkpoints 3 moved to" in err, err
+    assert (run_copy / "checkpoints_unreadable" / "3").is_dir()
+    assert _steps(run_copy) == [1, 2, 3] and _rows(run_copy) == _rows(run_a)
+    ts3, step = train.restore_state(run_copy, tmpl)
+    ta, _ = train.restore_state(run_a, tmpl)
+    assert step == 3 and _leaves_equal(ts3, ta)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "not handled, enac_jax/train.py restore_state/_save: checkpoints carry no checksum of the "
-    "state; Orbax/OCDBT restores a flipped byte in the array data (here stats.A) silently, "
-    "no warning, no fallback"))
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 def test_bit_flip_in_latest_checkpoint_is_detected(run_copy, trainer1, capfd):
+    """Fixed: a flipped byte in the array data (here stats.A) was restored silently. The state's
+    sha256 (checkpoints/<step>.sha256) no longer matches: warning, fallback to step 2."""
     tmpl = trainer1.init_state()
-    good3, _ = train.restore_state(run_copy, tmpl)
+    good2, _ = train.restore_state(run_copy, tmpl, step=2)
     p = _data_files(run_copy / "checkpoints" / "3")[-1]      # the largest array-data file
     b = bytearray(p.read_bytes())
     b[len(b) // 2] ^= 0x40
@@ -558,20 +567,39 @@ def test_bit_flip_in_latest_checkpoint_is_detected(run_copy, trainer1, capfd):
     capfd.readouterr()
     ts, step = train.restore_state(run_copy, tmpl)
     err = capfd.readouterr().err
-    if step != 3 or "warning" in err:
-        return                                         # detected: the fix this test waits for
-    if _leaves_equal(ts, good3):
-        pytest.skip("the flipped byte did not change the restored state")
-    pytest.fail(f"a corrupted state was restored from checkpoint {step} without a warning")
+    assert step == 2 and _leaves_equal(ts, good2), err
+    assert "warning: checkpoint 3 unreadable (checksum mismatch)" in err, err
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_checksum_files_written_verified_and_pruned(run_copy, trainer1, capfd):
+    """Every checkpoint has a <step>.sha256 of its state; a step without one (saved before
+    checksums existed) is restored with a warning; a save past max_to_keep removes the checksum of
+    the step Orbax deleted."""
+    d = run_copy / "checkpoints"
+    tmpl = trainer1.init_state()
+    assert sorted(p.name for p in d.glob("*.sha256*")) == ["1.sha256", "2.sha256", "3.sha256"]
+    good3, _ = train.restore_state(run_copy, tmpl)
+    assert (d / "3.sha256").read_text().strip() == train._checksum(jax.device_get(good3))
+    (d / "3.sha256").unlink()
+    capfd.readouterr()
+    ts, step = train.restore_state(run_copy, tmpl)
+    err = capfd.readouterr().err
+    assert step == 3 and _leaves_equal(ts, good3) and "checkpoint 3 has no checksum file" in err, err
+    mgr = train._ckpt_manager(run_copy)
+    assert train._save(mgr, good3, 4)
+    mgr.close()
+    assert _steps(run_copy) == [2, 3, 4]
+    assert sorted(p.name for p in d.glob("*.sha256*")) == ["2.sha256", "4.sha256"]
+    ts, step = train.restore_state(run_copy, tmpl)
+    assert step == 4 and _leaves_equal(ts, good3)
 
 
 # --------------------------------------------------------------------------- interruptions
-@pytest.mark.xfail(strict=True, reason=(
-    "library bug, enac_jax/train.py train(): the loop sets 'ts = new_ts' before the row of that "
-    "update is written; a SIGINT landing in between makes the KeyboardInterrupt handler save "
-    "checkpoint u+1 ('done = int(ts.update)') while metrics.jsonl ends at row u-1, and --resume "
-    "then continues from u+1: row u is missing for good"))
 def test_sigint_between_state_advance_and_row_write_loses_no_row(trainer1, tmp_path):
+    """Fixed bug: the loop set 'ts = new_ts' before the update's row was written, so a SIGINT in
+    between saved checkpoint u+1 while metrics.jsonl ended at row u-1. The state now advances
+    only after its row is on disk."""
     out = tmp_path / "run"
     real = json.dumps
     hit = []
@@ -638,6 +666,13 @@ def test_resume_with_changed_key_refuses_listing_it_force_proceeds(runs, capsys)
     c = runs.procs["c_resume"]
     assert c.rc == 0 and "config differs" not in c.text(), c.describe()
     assert "train.eval_episodes=2" in c.args
+    # ... and records the config it trained on: config.yaml rewritten, the changed key printed
+    assert "config.yaml updated: train.eval_episodes 4 -> 2" in c.text(), c.describe()
+    saved_c = config.load(runs.c / "config.yaml")
+    assert saved_c.train.eval_episodes == 2
+    started = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR + ["train.checkpoint_every=10"])
+    assert config.diff(started, saved_c) == ["train.eval_episodes"]
+    assert not (runs.c / "config.yaml.tmp").exists()
 
 
 # --------------------------------------------------------------------------- reproducibility

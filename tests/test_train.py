@@ -55,12 +55,17 @@ def test_resume_gives_the_same_theta_and_metrics(runs):
     assert not np.array_equal(np.asarray(ta.theta), np.asarray(train.Trainer(cfg).theta0))
 
 
-def test_resume_refuses_changed_config(runs):
+def test_resume_refuses_changed_config(runs, tmp_path, capsys):
     cfg, a, b = runs
     changed = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR + ["gait.speed=0.5"])
     with pytest.raises(config.ConfigError, match="gait.speed"):
         train.resume_config_check(a, changed, force=False)
-    train.resume_config_check(a, changed, force=True)
+    # force proceeds and rewrites the run's config.yaml (on a copy: run a is used below)
+    (tmp_path / "config.yaml").write_bytes((a / "config.yaml").read_bytes())
+    train.resume_config_check(tmp_path, changed, force=True)
+    assert config.load(tmp_path / "config.yaml") == changed
+    assert "gait.speed" in capsys.readouterr().err
+    assert config.load(a / "config.yaml") == cfg
 
 
 def test_init_from_and_eval(runs, tmp_path):
