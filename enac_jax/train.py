@@ -126,8 +126,14 @@ class Trainer:
                           update=jnp.zeros((), jnp.int32), lstate=lstate)
 
     # ------------------------------------------------------------------ rollouts
-    def rollouts(self, theta, key, n, mode="stochastic", record=False, deviation=None):
+    def rollouts(self, theta, key, n, mode="stochastic", record=False, deviation=None,
+                 explore=None):
         keys = jax.random.split(key, n)
+        if explore is not None:   # (n,) noise scale per rollout (train.probe: 0 for rollout 0)
+            fn = lambda k, x, theta, deviation: self.ep.rollout(
+                k, self.reward_fn, self.apply, theta, self.sigma_fn, mode=mode,
+                gamma=self.cfg.enac.gamma, record=record, deviation=deviation, explore=x)
+            return distributed.batch_map(fn, self.mesh, keys, explore, replicated=(theta, deviation))
         fn = lambda k, theta, deviation: self.ep.rollout(
             k, self.reward_fn, self.apply, theta, self.sigma_fn, mode=mode,
             gamma=self.cfg.enac.gamma, record=record, deviation=deviation)
@@ -137,10 +143,18 @@ class Trainer:
     def _update(self, ts: TrainState):
         e = self.cfg.enac
         key, k_roll = jax.random.split(ts.key)
-        psi, R, st, fell, _ = self.rollouts(ts.theta, k_roll, self.batch)
+        probe = self.cfg.train.probe
+        explore = (jnp.arange(self.batch) > 0).astype(jnp.float32) if probe else None
+        psi, R, st, fell, _ = self.rollouts(ts.theta, k_roll, self.batch, explore=explore)
         finite = jnp.all(jnp.isfinite(psi), axis=1) & jnp.isfinite(R)
         ok = finite & ~fell
-        fall_frac = 1.0 - jnp.mean(ok.astype(jnp.float32))
+        if probe:   # rollout 0 is the σ = 0 probe: reported, never learned from
+            probe_st = jax.tree_util.tree_map(lambda x: x[:1], st)
+            probe_m = _episode_metrics(probe_st, fell[:1], ~fell[:1])
+            ok = ok & (jnp.arange(ok.shape[0]) > 0)
+            fall_frac = 1.0 - jnp.sum(ok.astype(jnp.float32)) / max(ok.shape[0] - 1, 1)
+        else:
+            fall_frac = 1.0 - jnp.mean(ok.astype(jnp.float32))
         skip = fall_frac > e.max_fall_fraction
         mask = ok & ~skip
         res = enac.enac_update(ts.theta, ts.opt_state, ts.stats, psi, R, mask.astype(psi.dtype),
@@ -159,6 +173,8 @@ class Trainer:
         m.update(w_norm=jnp.linalg.norm(jnp.where(jnp.isfinite(res.w), res.w, 0.0)),
                  gate_angle=res.angle, stepped=res.stepped & ~skip, fall_fraction=fall_frac,
                  skipped=skip, theta_norm=jnp.linalg.norm(theta), J=res.J)
+        if probe:
+            m.update(probe_rms_mm=probe_m["zmp_rms_mm"], probe_fell=probe_m["fell"])
         return new, m
 
     def _update_baseline(self, ts: TrainState):
