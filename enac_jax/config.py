@@ -72,6 +72,7 @@ class GaitConfig:
     control_dt: float = f(0.002, lo=1e-4, hi=0.05)      # reference table rate [s]
     n_steps: int = f(6, lo=3, hi=40)                    # steps planned (the window is cut out mid-gait)
     window_step: int = f(3, lo=1, hi=38)                # which step of the plan is the episode
+    window_steps: int = f(1, lo=1, hi=37)               # consecutive steps in the episode window
     arm_swing: float = f(0.0, lo=0.0, hi=1.0)           # shoulder pitch amplitude [rad]
 
 
@@ -389,6 +390,14 @@ def _cross_checks(cfg: Config) -> None:
                           "enac.batch_size >= 2")
     if cfg.gait.window_step >= cfg.gait.n_steps - 1:
         raise ConfigError("gait.window_step: must be < gait.n_steps - 1")
+    # the IK's ZMP-correction span runs gait.preview_time (2.4 steps at the defaults) past the
+    # window, and the plan's last step (a full step into the stop) is out of the legs' reach:
+    # the window's last step must be at least 3 steps before the plan's end
+    if cfg.gait.window_step + cfg.gait.window_steps > cfg.gait.n_steps - 2:
+        raise ConfigError(
+            f"gait.window_steps: window_step + window_steps = "
+            f"{cfg.gait.window_step + cfg.gait.window_steps} must be <= gait.n_steps - 2 = "
+            f"{cfg.gait.n_steps - 2} (the gait IK fails in the plan's last steps)")
     ctrl = cfg.sim.timestep * cfg.sim.substeps
     if abs(cfg.gait.control_dt - ctrl) > 1e-9:
         raise ConfigError(

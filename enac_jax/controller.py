@@ -150,7 +150,9 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
 
     stance: a static sole index when exactly that sole is the rigid contact of the projected
     rows (``controller.contacts = stance``): the closed form of :func:`stance_torque` replaces
-    the general weighted projector (``in_contact`` is then ignored for those rows).
+    the general weighted projector (``in_contact`` is then ignored for those rows). A traced
+    integer array (a multi-step window, the stance sole alternating) evaluates the closed form
+    for both soles and selects.
     """
     a = desired_acceleration(spec, gains, d.qpos, d.qvel, q0, dq0, ddq0)
     b, _ = estimated_rne(mx_hat, d, a)
@@ -161,7 +163,11 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
     if form not in ("projected", "hybrid"):
         raise ValueError(f"controller.form: {form!r} is not one of projected, paper, hybrid")
     if stance is not None:
-        projected = stance_torque(spec, mx, d, b, stance)
+        if isinstance(stance, (int, np.integer)):
+            projected = stance_torque(spec, mx, d, b, int(stance))
+        else:
+            projected = jnp.where(stance == 0, stance_torque(spec, mx, d, b, 0),
+                                  stance_torque(spec, mx, d, b, 1))
         return jnp.where(double_support, paper, projected) if form == "hybrid" else projected
     # in_contact: a weight in [0, 1] per sole; rows are scaled by it and the projector is
     # regularised, P = I − Jcᵀ(JcJcᵀ + εI)⁻¹Jc, so a sole fades in continuously (ε = 1e-9: exact)

@@ -1,4 +1,6 @@
-"""The episode: one two-phase step of MEXONE under CTC + compensator, as pure JAX functions.
+"""The episode: one two-phase step of MEXONE under CTC + compensator, as pure JAX functions
+(or ``gait.window_steps`` consecutive steps: the stance sole of the contact model and of the
+closed-form stance rows then follows the reference's per-sample ``stance``).
 
 ``Episode(cfg)`` builds (once, in Python) the MuJoCo/MJX models (true and estimated), the
 reference gait and the gains; its methods are pure functions of arrays:
@@ -114,6 +116,12 @@ class Episode:
                 a = int(m.body_parentid[a])
         self._check_bodies = jnp.asarray([b for b in range(1, m.nbody) if b not in foot_tree])
         self.stance = 0 if r.info["stance"] == "right" else 1
+        # stance sole per control sample (gait.window_steps > 1: it alternates step by step);
+        # a one-step window keeps the static self.stance in step(), the program as before
+        st_k = getattr(r, "stance", None)
+        st_k = np.full(r.horizon, self.stance) if st_k is None else np.asarray(st_k)
+        self._dynamic_stance = bool(np.any(st_k != self.stance))
+        self._stance = jnp.asarray(st_k, jnp.int32)
         rng = np.random.default_rng(cfg.init.seed)
         self._fixed_dev = (jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.joint_dev, f32),
                            jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.vel_dev, f32))
@@ -176,18 +184,19 @@ class Episode:
         d = mjx.fwd_position(mx, s.d)
         d = mjx.fwd_velocity(mx, d)
         loaded = jnp.sum(s.F, axis=1) > 0.02 * self._weight
+        sk = self._stance[k] if self._dynamic_stance else self.stance   # this sample's stance sole
         if self.cfg.controller.contacts == "reference":
             # a sole the plan puts on the floor counts once it carries load; the stance sole of
             # the window always counts (a landing foot is not treated as rigid before it lands)
-            stance = jnp.arange(2) == self.stance
+            stance = jnp.arange(2) == sk
             in_contact = ((self._contact[k] > 0) & (loaded | stance)).astype(jnp.float32)
         elif self.cfg.controller.contacts == "blend":
             # the landing sole fades in with its planned share of the load (F0)
             share = jnp.sum(self._F0[k].reshape(2, 4), axis=1) / self._weight
-            stance = jnp.arange(2) == self.stance
+            stance = jnp.arange(2) == sk
             in_contact = jnp.where(stance, 1.0, jnp.clip(self.cfg.controller.blend_gain * share, 0, 1))
         elif self.cfg.controller.contacts == "stance":
-            in_contact = (jnp.arange(2) == self.stance).astype(jnp.float32)
+            in_contact = (jnp.arange(2) == sk).astype(jnp.float32)
         else:
             in_contact = loaded.astype(jnp.float32)
         gains = ctl.Gains(kp=self._kp, kv=self._kv)
@@ -195,7 +204,7 @@ class Episode:
                                  self._ddq0[k], in_contact, form=self.cfg.controller.form,
                                  contact_eps=self.cfg.controller.contact_eps,
                                  double_support=self._phase[k] == 1,
-                                 stance=(self.stance if self.cfg.controller.contacts == "stance"
+                                 stance=(sk if self.cfg.controller.contacts == "stance"
                                          and self.cfg.controller.closed_form else None))
         tau = p1.at[jnp.asarray(sp.comp_index)].add(u)
         tau = jnp.clip(tau, -self._lim, self._lim)

@@ -21,7 +21,10 @@ Pipeline (paper §2.2 and §4; Kajita et al. 2003 for the preview control):
    a linear split between the soles in DSP).
 
 The episode window is one two-phase step of the plan (``gait.window_step``): the SSP of one leg,
-the swing foot's strike and the following DSP, starting mid-gait with the base already moving.
+the swing foot's strike and the following DSP, starting mid-gait with the base already moving; or
+``gait.window_steps`` consecutive such steps cut from the same plan and the same IK solve (the
+tables are continuous across the step borders; ``Reference.stance`` gives the stance sole of each
+sample, alternating from step to step).
 """
 from __future__ import annotations
 
@@ -73,6 +76,10 @@ class Reference:
     feet: np.ndarray       # (T, 2, 3) planned sole centres
     sole_points: np.ndarray  # (T, 2, 4, 2) planned world xy of F1..F4
     vertical_force: np.ndarray  # (T,) total ground reaction the reference needs
+    # (T,) int: stance sole of each sample, 0 right / 1 left: the sole that carries the SSP of the
+    # step the sample belongs to, kept through that step's DSP (the new stance sole takes over at
+    # the next step's lift-off). Constant over a one-step window (= info["stance"]).
+    stance: np.ndarray | None = None
     info: dict = field(default_factory=dict)
 
     @property
@@ -417,8 +424,9 @@ def build_reference(m: mujoco.MjModel, spec: RobotSpec, cfg_gait) -> Reference:
     m_free = _contactless(m)
     T = g.step_length / g.speed
     t0 = T_INIT + (g.window_step - 1) * T
+    W = int(getattr(g, "window_steps", 1))
     i0 = int(round(t0 / plan.dt))
-    i1 = int(round((t0 + T) / plan.dt))
+    i1 = int(round((t0 + W * T) / plan.dt))
     q_start = _initial_guess(m, spec, g.com_height)
     # correction span: from one step before the window to the end of the plan's preview
     stride = max(1, int(round(0.01 / plan.dt)))
@@ -457,5 +465,13 @@ def build_reference(m: mujoco.MjModel, spec: RobotSpec, cfg_gait) -> Reference:
         dt=plan.dt, t=plan.t[idx] - plan.t[i0], q0=q0, dq0=dq0, ddq0=ddq0, F0=F0,
         phase=plan.phase[idx], contact=plan.contact[idx], zmp_plan=plan.zmp[idx], zmp_mb=zmp_mb,
         com=plan.com[idx], feet=plan.feet[idx], sole_points=pts, vertical_force=fz,
+        stance=stance_of_step(np.clip(plan.step[idx], g.window_step, g.window_step + W - 1)),
         info={"step_period": T, "ssp": (1 - g.dsp_fraction) * T, "dsp": g.dsp_fraction * T,
-              "window_start": float(plan.t[i0]), "stance": "right" if g.window_step % 2 == 1 else "left"})
+              "window_start": float(plan.t[i0]), "stance": "right" if g.window_step % 2 == 1 else "left",
+              "window_steps": W})
+
+
+def stance_of_step(step) -> np.ndarray:
+    """Stance sole (0 right, 1 left) of plan step(s) ``step``: the right foot stands on odd steps
+    (the left swings first), through the step's SSP and its DSP."""
+    return (np.asarray(step, int) + 1) % 2

@@ -12,11 +12,12 @@ CTC-alone rollout of a condition share one program -- the compensator is switche
               duration) during single support;
 ``gait``      a step length and speed it was not trained on (a new reference; θ is reused: the
               ACTOR's parameter count does not depend on the gait);
-``ten_steps`` ``n_walk`` consecutive steps: windows ``window_step`` = 3 .. n_walk + 2 of one plan
-              of ``n_walk + 5`` steps; each window starts from the last state of the one before
-              (the compensator acts at every step; the stance sole alternates).  Consecutive
-              windows come from separate inverse-kinematics solves of the same plan, so the
-              reference can jump slightly (≈ 1e-4 rad) at a window border.
+``ten_steps`` ``n_walk`` consecutive steps as ONE episode: ``gait.window_steps = n_walk`` from the
+              training window (``gait.window_step``) on, of a plan of ``window_step + n_walk + 2``
+              steps (one plan, one IK solve: the reference is continuous across the step
+              borders); the compensator acts at every step and the stance sole alternates.
+              Reported besides the summary: ``steps_completed`` (of ``steps``) and the time of
+              the fall ``fall_time_s`` (None: no fall).
 
 Output: a JSON (per condition: ``learned`` and ``ctc_only`` summaries as
 :func:`enac_jax.env.summarize`, plus the condition's settings) and a markdown table beside it.
@@ -57,15 +58,16 @@ class Settings:
 # --------------------------------------------------------------------------- one window
 class _Runner:
     """Jitted σ = 0 window rollouts whose reference tables are arguments: one program per
-    (episode model, stance sole, horizon), reused by every window that shares them (the
-    consecutive steps) and by the learned and CTC-alone rollouts (``use_actor`` is traced)."""
+    (episode model, stance sole, horizon), reused by every episode that shares them and by the
+    learned and CTC-alone rollouts (``use_actor`` is traced)."""
 
     def __init__(self, apply, reward_fn):
         self.apply, self.reward_fn = apply, reward_fn
         self._progs = {}
 
     def _prog(self, ep):
-        key = (id(ep.mx), id(ep.mx_hat), ep.stance, ep.horizon, ep._push is not None)
+        key = (id(ep.mx), id(ep.mx_hat), ep.stance, ep.horizon, ep._push is not None,
+               ep._dynamic_stance)
         if key not in self._progs:
             hold = max(1, int(ep.cfg.policy.action_hold))
             apply, reward_fn, horizon = self.apply, self.reward_fn, ep.horizon
@@ -112,41 +114,44 @@ class _Runner:
         return self._prog(ep)(tables, s0, u0, theta, jnp.asarray(use_actor))
 
 
-def _add(a: EpisodeStats, b: EpisodeStats) -> EpisodeStats:
-    return EpisodeStats(n=a.n + b.n, sx2=a.sx2 + b.sx2, sy2=a.sy2 + b.sy2,
-                        max_x=jnp.maximum(a.max_x, b.max_x), max_y=jnp.maximum(a.max_y, b.max_y),
-                        inside=a.inside + b.inside, qerr2=a.qerr2 + b.qerr2,
-                        verr2=a.verr2 + b.verr2, ret=a.ret + b.ret, sig=a.sig + b.sig)
+def step_starts(ref) -> np.ndarray:
+    """First control sample of each step of a reference window (the stance sole changes)."""
+    st = np.asarray(ref.stance) if ref.stance is not None else np.zeros(ref.horizon, int)
+    return np.concatenate([[0], np.flatnonzero(np.diff(st) != 0) + 1])
 
 
-def _episodes(runner, episodes, theta, deviations, use_actor):
-    """Summary over initial deviations; ``episodes`` a list of consecutive windows (one for a
-    single step): each window starts from the previous one's last state (k back to 0)."""
-    sts, fells, horizon = [], [], sum(e.horizon for e in episodes)
+def _episodes(runner, ep, theta, deviations, use_actor):
+    """Summary over initial deviations of the episode ``ep`` (one or several steps), plus the
+    steps of the window every episode completed and the earliest fall time (None: no fall)."""
+    sts, fells = [], []
     for dev in deviations:
-        s = runner.reset(episodes[0], dev)
-        u = jnp.zeros(6, jnp.float32)
-        total = None
-        for ep in episodes:
-            s = s.replace(k=jnp.zeros((), jnp.int32))
-            s, st, u = runner.window(ep, s, u, theta, use_actor)
-            total = st if total is None else _add(total, st)
-        sts.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[None], jax.device_get(total)))
+        s = runner.reset(ep, dev)
+        s, st, _ = runner.window(ep, s, jnp.zeros(6, jnp.float32), theta, use_actor)
+        sts.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[None], jax.device_get(st)))
         fells.append(np.asarray(s.fell)[None])
     st = jax.tree_util.tree_map(lambda *x: np.concatenate(x), *sts)
-    return summarize(st, np.concatenate(fells), horizon)
+    fell = np.concatenate(fells)
+    out = summarize(st, fell, ep.horizon)
+    # a step is completed when all its samples ran live (st.n counts the live control steps)
+    ends = np.append(step_starts(ep.ref)[1:], ep.horizon)
+    n_live = np.asarray(st.n)
+    out["steps"] = int(len(ends))
+    out["steps_completed"] = int(np.min(np.searchsorted(ends, n_live, side="right")))
+    dt = float(ep.ref.dt)
+    out["fall_time_s"] = float(np.min(n_live[fell]) * dt) if fell.any() else None
+    return out
 
 
-def _pair(runner, episodes, theta, deviations):
-    learned = _episodes(runner, episodes, theta, deviations, True)
-    ctc = _episodes(runner, episodes, theta, deviations, False)
+def _pair(runner, ep, theta, deviations):
+    learned = _episodes(runner, ep, theta, deviations, True)
+    ctc = _episodes(runner, ep, theta, deviations, False)
     return {"learned": learned, "ctc_only": ctc,
             "reduction_vs_ctc": 1.0 - learned["zmp_rms_mm"] / max(ctc["zmp_rms_mm"], 1e-9)}
 
 
 # --------------------------------------------------------------------------- study
 def condition_configs(cfg: Config, s: Settings) -> dict:
-    """The config of each condition (``ten_steps``: a list, one per window)."""
+    """The config of each condition."""
     R = dataclasses.replace
     me = cfg.model_error
     out = {
@@ -156,20 +161,19 @@ def condition_configs(cfg: Config, s: Settings) -> dict:
         "push": R(cfg, push=R(cfg.push, force=tuple(map(float, s.push_force)),
                               start=s.push_start, duration=s.push_duration)),
         "gait": R(cfg, gait=R(cfg.gait, step_length=s.step_length, speed=s.speed)),
-        # windows 3 .. n_walk + 2 of an (n_walk + 5)-step plan: like training's window 3 of 6,
-        # three steps from the plan's end (a window near the end fails the IK: the plan stops)
-        "ten_steps": [R(cfg, gait=R(cfg.gait, n_steps=s.n_walk + 5, window_step=w))
-                      for w in range(3, s.n_walk + 3)],
+        # one n_walk-step window from the training step on; its last step 3 steps from the
+        # plan's end (the IK fails in the plan's last steps, config gait.window_steps)
+        "ten_steps": R(cfg, gait=R(cfg.gait, window_steps=s.n_walk,
+                                   n_steps=cfg.gait.window_step + s.n_walk + 2)),
     }
     from .config import _cross_checks, _check_range
     for name, c in out.items():
-        for ci in (c if isinstance(c, list) else [c]):
-            try:
-                _cross_checks(ci)
-                for fl in dataclasses.fields(ci.gait):
-                    _check_range(f"gait.{fl.name}", getattr(ci.gait, fl.name), fl.metadata)
-            except ConfigError as e:
-                raise ConfigError(f"generalise {name}: {e}") from None
+        try:
+            _cross_checks(c)
+            for fl in dataclasses.fields(c.gait):
+                _check_range(f"gait.{fl.name}", getattr(c.gait, fl.name), fl.metadata)
+        except ConfigError as e:
+            raise ConfigError(f"generalise {name}: {e}") from None
     return out
 
 
@@ -187,38 +191,24 @@ def generalise(cfg: Config, theta, apply, reward_fn, fixed_ep=None, conditions=C
     result = {"settings": dataclasses.asdict(settings), "conditions": {}}
     for name in conditions:
         t0 = time.time()
-        if name in ("nominal", "init"):
-            eps = [base]
-        elif name == "ten_steps":
-            eps = []
-            for c in cfgs[name]:          # windows share the models of the first one
-                eps.append(Episode(c) if not eps else _same_models(Episode, c, eps[0]))
-        else:
-            eps = [Episode(cfgs[name])]
+        ep = base if name in ("nominal", "init") else Episode(cfgs[name])
         if name == "init":
             from types import SimpleNamespace   # heldout_deviations reads .cfg.init and .ep
             devs = heldout_deviations(SimpleNamespace(cfg=cfg, ep=base), settings.n_init,
                                       settings.init_seed)
         else:
-            devs = [eps[0]._fixed_dev]
-        res = _pair(runner, eps, theta, devs)
+            devs = [ep._fixed_dev]
+        res = _pair(runner, ep, theta, devs)
         res["settings"] = _describe(name, cfgs[name], settings)
         res["seconds"] = time.time() - t0
         result["conditions"][name] = res
         if progress:
             print(f"generalise {name}: RMS ZMP learned {res['learned']['zmp_rms_mm']:.1f} mm, "
                   f"CTC {res['ctc_only']['zmp_rms_mm']:.1f} mm, falls "
-                  f"{res['learned']['fell']}/{res['ctc_only']['fell']} ({res['seconds']:.0f} s)",
-                  file=sys.stderr)
+                  f"{res['learned']['fell']}/{res['ctc_only']['fell']}, steps completed "
+                  f"{res['learned']['steps_completed']}/{res['ctc_only']['steps_completed']} of "
+                  f"{res['ctc_only']['steps']} ({res['seconds']:.0f} s)", file=sys.stderr)
     return result
-
-
-def _same_models(Episode, c, first):
-    """A window Episode of config ``c`` reusing ``first``'s MJX models (same mismatch), so the
-    compiled window program of ``first`` serves it (keyed on the model objects)."""
-    ep = Episode(c)
-    ep.mx, ep.mx_hat = first.mx, first.mx_hat
-    return ep
 
 
 def _describe(name, c, s: Settings):
@@ -233,8 +223,8 @@ def _describe(name, c, s: Settings):
     if name == "gait":
         return {"step_length": c.gait.step_length, "speed": c.gait.speed}
     if name == "ten_steps":
-        return {"steps": len(c), "n_steps": c[0].gait.n_steps,
-                "window_steps": [ci.gait.window_step for ci in c]}
+        return {"steps": c.gait.window_steps, "n_steps": c.gait.n_steps,
+                "window_step": c.gait.window_step, "window_steps": c.gait.window_steps}
     return {}
 
 
@@ -250,7 +240,15 @@ def markdown(result: dict) -> str:
                          f"{s['zmp_rms_x_mm']:.1f} | {s['zmp_rms_y_mm']:.1f} | {s['zmp_rms_mm']:.1f} | "
                          f"{s['zmp_max_x_mm']:.1f} | {s['zmp_max_y_mm']:.1f} | "
                          f"{s['fell']}/{s['episodes']} | {red} |")
-    return "\n".join(lines) + "\n"
+    notes = []
+    for name, r in result["conditions"].items():
+        for who, label in (("learned", "learned"), ("ctc_only", "CTC alone")):
+            s = r[who]
+            if s.get("steps", 1) > 1:
+                ft = s.get("fall_time_s")
+                notes.append(f"- {name}, {label}: {s['steps_completed']}/{s['steps']} steps completed"
+                             + (f", fell at {ft:.2f} s" if ft is not None else ", no fall"))
+    return "\n".join(lines) + "\n" + ("\n" + "\n".join(notes) + "\n" if notes else "")
 
 
 def main(args) -> int:

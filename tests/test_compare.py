@@ -181,9 +181,9 @@ def test_generalise_condition_configs():
     assert cs["model"].model_error.mass_rel == pytest.approx(0.10)
     assert cs["push"].push.duration > 0 and cs["push"].push.force == (10.0, 5.0)
     assert (cs["gait"].gait.step_length, cs["gait"].gait.speed) != (cfg.gait.step_length, cfg.gait.speed)
-    walk = cs["ten_steps"]
-    assert [c.gait.window_step for c in walk] == list(range(3, 13))
-    assert all(c.gait.n_steps == 15 and c.model_error == cfg.model_error for c in walk)
+    walk = cs["ten_steps"]          # one 10-step window from the training step, one IK solve
+    assert (walk.gait.window_step, walk.gait.window_steps) == (cfg.gait.window_step, 10)
+    assert walk.gait.n_steps == cfg.gait.window_step + 12 and walk.model_error == cfg.model_error
     with pytest.raises(config.ConfigError, match="gait.step_length"):
         generalise.condition_configs(cfg, generalise.Settings(step_length=5.0))
     s = {"episodes": 1, "fell": 0, "zmp_rms_x_mm": 3.0, "zmp_rms_y_mm": 4.0, "zmp_rms_mm": 5.0,
@@ -192,6 +192,12 @@ def test_generalise_condition_configs():
                                                       "reduction_vs_ctc": 0.5}}})
     assert "| push | learned | 3.0 | 4.0 | 5.0 | 9.0 | 8.0 | 0/1 | 50 % |" in md
     assert "| push | CTC alone | 3.0 | 4.0 | 5.0 | 9.0 | 8.0 | 1/1 |  |" in md
+    walked = dict(s, steps=10, steps_completed=10, fall_time_s=None)
+    md = generalise.markdown({"conditions": {"ten_steps": {
+        "learned": walked, "ctc_only": dict(walked, fell=1, steps_completed=4, fall_time_s=2.9),
+        "reduction_vs_ctc": 0.5}}})
+    assert "- ten_steps, learned: 10/10 steps completed, no fall" in md
+    assert "- ten_steps, CTC alone: 4/10 steps completed, fell at 2.90 s" in md
 
 
 # --------------------------------------------------------------------------- seeds as one program
