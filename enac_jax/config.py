@@ -142,6 +142,10 @@ class ActorConfig:
     input_scale_x: float = f(50.0, lo=0.0, lo_open=True)   # 1/m: ±0.02 m maps onto the sets' ±1
     input_scale_y: float = f(50.0, lo=0.0, lo_open=True)
     torque_scale: float = f(1.0, lo=0.0, lo_open=True)     # N·m per unit consequent
+    # multi-step windows (gait.window_steps > 1): on a step whose stance sole is not the first
+    # step's, the ACTOR sees (Δx, −Δy) and its torques go to the mirrored joints (right_* ↔ left_*),
+    # so a compensator trained on one stance leg acts the same way on the other
+    mirror: bool = True
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ from mujoco import mjx
 
 from . import controller as ctl
 from . import zmp
-from .config import Config, resolve_path
+from .config import Config, ConfigError, resolve_path
 from .gait import build_reference
 from .robot import robot_spec, load_model
 
@@ -141,6 +141,32 @@ class Episode:
             k0 = int(round(pc.start / dt))
             self._push = (jnp.asarray(xf, self._d0.xfrc_applied.dtype), k0,
                           k0 + max(1, int(round(pc.duration / dt))))
+
+    def policy(self, actor_apply):
+        """act(θ, x, k): the ACTOR at control step k. Multi-step windows with ``actor.mirror``: on
+        a step whose stance sole is not the first step's, the input is (Δx, −Δy) and the six
+        torques are swapped right_* ↔ left_*; otherwise (and always in a one-step window) it is
+        ``actor_apply(θ, x)``."""
+        if not (self._dynamic_stance and self.cfg.actor.mirror):
+            return lambda th, x, k: actor_apply(th, x)
+        perm, flip = self._mirror_perm(), jnp.asarray([1.0, -1.0], jnp.float32)
+
+        def act(th, x, k):
+            mir = self._stance[jnp.minimum(k, self.horizon - 1)] != self.stance
+            u = actor_apply(th, jnp.where(mir, x * flip, x))
+            return jnp.where(mir, u[perm], u)
+        return act
+
+    def _mirror_perm(self):
+        """Index permutation of the six compensation torques swapping right_* and left_*."""
+        names = list(self.spec.comp_names)
+        swap = lambda n: ("left_" + n[6:] if n.startswith("right_") else
+                          "right_" + n[5:] if n.startswith("left_") else n)
+        try:
+            return jnp.asarray([names.index(swap(n)) for n in names])
+        except ValueError:
+            raise ConfigError("actor.mirror: model.compensation_joints must pair right_*/left_* "
+                              "joints (or set actor.mirror=false)") from None
 
     # ------------------------------------------------------------------ reset
     def initial_deviation(self, key):
@@ -266,6 +292,7 @@ class Episode:
         keys = jax.random.split(k_run, self.horizon)
 
         hold = max(1, int(self.cfg.policy.action_hold))
+        act = self.policy(actor_apply) if actor_apply is not None else None
 
         def body(carry, xs):
             s, psi, R, st, disc, u_prev = carry
@@ -278,10 +305,10 @@ class Episode:
             else:
                 x = s.dzmp
                 if mode == "mean":
-                    u = jnp.where(decide, actor_apply(theta, x), u_prev)
+                    u = jnp.where(decide, act(theta, x, s.k), u_prev)
                     g = psi0
                 else:
-                    mu, vjp = jax.vjp(lambda th: actor_apply(th, x), theta)
+                    mu, vjp = jax.vjp(lambda th: act(th, x, s.k), theta)
                     sigma = sigma_fn(s.r)
                     eps = jax.random.normal(kk, mu.shape, mu.dtype)
                     noise = sigma * eps if explore is None else explore * sigma * eps

@@ -368,8 +368,15 @@ def _to_py(m: dict) -> dict:
 
 def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | None = None,
           overwrite: bool = False, progress: bool = True, stop_after: int | None = None) -> Path:
-    """Run (or resume) training into ``out``; returns the run folder."""
+    """Run (or resume) training into ``out``; returns the run folder.
+
+    Multi-process (``jax.distributed``): every process runs this function (the rollouts and
+    evaluations are collective); only process 0 writes the run folder's files (config, marker,
+    metrics, traces, figures) and prints progress; checkpoints go through Orbax, which every
+    process calls and which writes once.
+    """
     out = Path(out)
+    main = distributed.is_main_process()
     if resume:
         if not (out / MARKER).exists():
             raise ConfigError(f"{out}: not an enac-jax run folder (nothing to resume)")
@@ -400,14 +407,15 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
         rows = [json.loads(l) for l in metrics_path.read_text().splitlines() if l.strip()] \
             if metrics_path.exists() else []
         rows = [r for r in rows if r["update"] < start]
-        metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+        if main:
+            metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
         # step folders newer than the restored step are unreadable (restore_state fell back past
         # them); Orbax would skip every save until a newer step than those exists, so move them
         # out of checkpoints/ (kept for inspection) before training continues
         ck = out / "checkpoints"
         bad = sorted((p for p in ck.iterdir() if p.name.isdigit() and int(p.name) > start),
                      key=lambda p: int(p.name)) if ck.is_dir() else []
-        if bad:
+        if bad and main:
             aside = out / "checkpoints_unreadable"
             aside.mkdir(exist_ok=True)
             for p in bad:
@@ -419,22 +427,24 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
             print(f"warning: unreadable checkpoints {', '.join(p.name for p in bad)} moved to "
                   f"{aside}; resuming from update {start}", file=sys.stderr)
     else:
-        dump(cfg, out / "config.yaml")
-        (out / MARKER).write_text(json.dumps(_env_info(cfg), indent=1))
-        metrics_path.write_text("")
-        _save_traces(tr, ts.theta, out / "traces_first.npz")
-    print(f"ACTOR '{cfg.actor.layout}': {tr.K} parameters; {tr.batch} rollouts/update, "
-          f"{tr.ep.horizon} steps/rollout", file=sys.stderr)
+        if main:
+            dump(cfg, out / "config.yaml")
+            (out / MARKER).write_text(json.dumps(_env_info(cfg), indent=1))
+            metrics_path.write_text("")
+        _save_traces(tr, ts.theta, out / "traces_first.npz", write=main)
+    if main:
+        print(f"ACTOR '{cfg.actor.kind}/{cfg.actor.layout}': {tr.K} parameters; {tr.batch} "
+              f"rollouts/update, {tr.ep.horizon} steps/rollout", file=sys.stderr)
     mgr = _ckpt_manager(out)
     total = cfg.train.updates
     bar = None
-    if progress:
+    if progress and main:
         from tqdm import tqdm
         bar = tqdm(total=total, initial=start, desc="ENAC", unit="upd", file=sys.stderr)
     t_start = time.time()
     u = start
     try:
-        with open(metrics_path, "a") as fh:
+        with (open(metrics_path, "a") if main else open(os.devnull, "w")) as fh:
             for u in range(start, total):
                 t0 = time.time()
                 new_ts, m = tr.update(ts)
@@ -447,7 +457,7 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
                 # only now, with row u on disk: a SIGINT before this line saves update u's input
                 # state (row u is dropped and recomputed on resume), never a state without its row
                 ts = new_ts
-                if m.get("skipped"):
+                if m.get("skipped") and main:
                     print(f"warning: update {u}: {m['fall_fraction']:.0%} of rollouts fell; θ kept",
                           file=sys.stderr)
                 if bar is not None:
@@ -461,26 +471,32 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
         done = int(ts.update)
         if done > 0 and done not in mgr.all_steps():
             _save(mgr, ts, done)
-        print(f"interrupted: checkpoint at update {done}; continue with --resume {out}",
-              file=sys.stderr)
+        if main:
+            print(f"interrupted: checkpoint at update {done}; continue with --resume {out}",
+                  file=sys.stderr)
         raise
     if bar is not None:
         bar.close()
     if int(ts.update) >= total:
-        _save_traces(tr, ts.theta, out / "traces_last.npz")
+        _save_traces(tr, ts.theta, out / "traces_last.npz", write=main)
+    if int(ts.update) >= total and main:
         try:
             from . import plots
         except ImportError as e:  # e.g. a GPU image without matplotlib: `enac-jax plot` later
             print(f"warning: no figures ({e}); run `enac-jax plot --run {out}`", file=sys.stderr)
         else:
             plots.plot_run(out)
-    print(f"done: {int(ts.update)} updates in {time.time() - t_start:.1f} s -> {out}", file=sys.stderr)
+    if main:
+        print(f"done: {int(ts.update)} updates in {time.time() - t_start:.1f} s -> {out}",
+              file=sys.stderr)
     return out
 
 
-def _save_traces(tr: Trainer, theta, path: Path):
+def _save_traces(tr: Trainer, theta, path: Path, write: bool = True):
     st, fell, traj = tr.evaluate(theta, jax.random.PRNGKey(0), mode="mean", record=True, n=1,
-                                 deviation=tr.ep._fixed_dev)
+                                 deviation=tr.ep._fixed_dev)   # collective: every process runs it
+    if not write:
+        return
     keep = ("dzmp", "qerr_pos", "qerr_comp", "verr_comp", "tau_comp", "phase", "live", "F")
     np.savez(path, dt=tr.ep.ref.dt, **{k: np.asarray(traj[k])[0] for k in keep})
 

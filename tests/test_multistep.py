@@ -151,3 +151,31 @@ def test_ctc_walks_a_two_step_window():
         ssp = np.arange(a, b)[ep.ref.phase[a:b] == 0][20:]             # after the lift-off
         k = ep.ref.stance[a]
         assert np.median(F[ssp, k]) > 0.9 * weight and np.median(F[ssp, 1 - k]) < 0.02 * weight
+
+
+def test_mirrored_policy_on_the_other_stance_leg():
+    """actor.mirror (multi-step window): on the second step (the other stance sole) the ACTOR sees
+    (Δx, −Δy) and its torques land on the mirrored joints; on the first step it is unchanged; with
+    actor.mirror=false it is never changed. Eager JAX on a numpy-checked toy actor (no MJX compile)."""
+    import jax.numpy as jnp
+
+    from enac_jax import env
+
+    cfg = config.load(ROOT / "configs/quick.yaml", ["gait.window_steps=2", "gait.n_steps=7"])
+    ep = env.Episode(cfg)
+    names = list(ep.spec.comp_names)
+    perm = [names.index(n.replace("right_", "L").replace("left_", "right_").replace("L", "left_", 1))
+            for n in names]
+    W = np.arange(12, dtype=np.float32).reshape(6, 2) - 5.0
+    actor = lambda th, x: th * (jnp.asarray(W) @ x)          # distinct output per joint
+    th = jnp.float32(0.5)
+    x = np.array([0.01, 0.02], np.float32)
+    k0 = int(np.flatnonzero(ep.ref.stance == ep.stance)[5])
+    k1 = int(np.flatnonzero(ep.ref.stance != ep.stance)[5])
+    act = ep.policy(actor)
+    np.testing.assert_allclose(np.asarray(act(th, x, k0)), 0.5 * W @ x, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(act(th, x, k1)), (0.5 * W @ (x * [1, -1]))[perm], rtol=1e-6)
+    assert sorted(perm) == list(range(6)) and perm != list(range(6))
+    off = env.Episode(dataclasses.replace(cfg, actor=dataclasses.replace(cfg.actor, mirror=False)),
+                      reference=ep.ref)
+    np.testing.assert_allclose(np.asarray(off.policy(actor)(th, x, k1)), 0.5 * W @ x, rtol=1e-6)
