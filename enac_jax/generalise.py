@@ -71,6 +71,7 @@ class _Runner:
         if key not in self._progs:
             hold = max(1, int(ep.cfg.policy.action_hold))
             apply, reward_fn, horizon = self.apply, self.reward_fn, ep.horizon
+            act = ep.policy(apply)    # mirrored on the other stance leg (actor.mirror)
 
             def run(tables, s0, u0, theta, use_actor):
                 e = copy.copy(ep)            # same model/stance/horizon; this window's tables
@@ -80,7 +81,7 @@ class _Runner:
                 def body(carry, _):
                     s, st, u_prev = carry
                     decide = (s.k % hold) == 0
-                    mu = jnp.where(use_actor, apply(theta, s.dzmp), 0.0)
+                    mu = jnp.where(use_actor, act(theta, s.dzmp, s.k), 0.0)
                     u = jnp.where(decide, mu, u_prev)
                     s, out = e.step(s, u, reward_fn)
                     live = out["live"]
