@@ -209,6 +209,10 @@ class BaselinesConfig:
     sigma0: float = f(0.3, lo=0.0, lo_open=True)    # PI² / CMA-ES parameter-space exploration
     h: float = f(10.0, lo=0.0, lo_open=True)        # PI² eliteness
     decay: float = f(0.98, lo=0.0, hi=1.0)          # PI^BB exploration decay per update
+    # PI²-CMA: eigenvalues of Σ ≤ cov_max × sigma0². Unbounded, the rank-≈3 elite update of
+    # N = 32 < K = 170 samples grows one eigenvalue to ≈ K·σ0² in one step and the relative
+    # floor (0.1 λ_max) lifts all others: Σ grew ~17× per update and every rollout fell
+    cov_max: float = f(1.0, lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)

@@ -104,7 +104,8 @@ class Trainer:
             b = cfg.baselines
             lcfg = {"reinforce": {"alpha": b.alpha, "step": "normalized"},
                     "pi2": {"sigma0": b.sigma0, "h": b.h, "decay": b.decay},
-                    "pi2cma": {"sigma0": b.sigma0, "h": b.h},
+                    "pi2cma": {"sigma0": b.sigma0, "h": b.h,
+                               "lambda_max": b.cov_max * b.sigma0 ** 2},
                     "cmaes": {"sigma0": b.sigma0, "population_size": self.batch}}[cfg.train.learner]
             self.learner_cfg = lcfg
         self.update = jax.jit(self._update if self.learner is None else self._update_baseline)
