@@ -28,6 +28,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -114,7 +115,7 @@ def _run_vmapped(tr, learner, pol, seeds, cfg, eval_every, bar=None):
         dt = time.time() - t0
         for i, c in enumerate(curves):
             c["rollouts"].append((u + 1) * tr.batch)
-            c["zmp_rms_mm"].append(float(m["zmp_rms_mm"][i]))
+            c["zmp_rms_mm"].append(float(m["zmp_rms_mm"][i]) if int(m["fell"][i]) < tr.batch else None)
             c["return"].append(float(m["ret"][i]))
             c["fell"].append(int(m["fell"][i]))
             c["wall_s"].append(dt)    # the whole seed batch: the update of all seeds at once
@@ -226,7 +227,8 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
             ts, m = tr.update(ts)
             m = jax.device_get(m)
             curve["rollouts"].append((u + 1) * tr.batch)
-            curve["zmp_rms_mm"].append(float(m["zmp_rms_mm"]))
+            # None: every rollout of the batch fell (the masked mean would read 0)
+            curve["zmp_rms_mm"].append(float(m["zmp_rms_mm"]) if int(m["fell"]) < tr.batch else None)
             curve["return"].append(float(m["ret"]))
             curve["fell"].append(int(m["fell"]))
             curve["wall_s"].append(time.time() - t0)
@@ -235,7 +237,7 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
             if bar is not None:
                 bar.set_description(f"{learner}/{pol}/s{seed}")
                 bar.update(1)
-                bar.set_postfix(batch=f"{curve['zmp_rms_mm'][-1]:.1f}mm",
+                bar.set_postfix(batch=_fmt(curve['zmp_rms_mm'][-1]) + "mm",
                                 eval=f"{curve['eval_zmp_rms_mm'][-1]:.1f}mm")
         curve["seconds"] = time.time() - t_run
         result["curves"].append(curve)
@@ -290,17 +292,23 @@ def summary_table(result: dict, curve: str = "eval") -> list[dict]:
     rows = []
     for (l, p), cs in groups.items():
         if curve == "eval":
-            hits = [rollouts_to_target(c["eval_rollouts"], c["eval_zmp_rms_mm"], target) for c in cs]
+            # a σ = 0 evaluation that fell never counts as reaching the target
+            hits = [rollouts_to_target(c["eval_rollouts"],
+                                       [None if f else v for v, f in zip(c["eval_zmp_rms_mm"],
+                                                                         c["eval_fell"])], target)
+                    for c in cs]
         else:
             hits = [rollouts_to_target(c["rollouts"], c["zmp_rms_mm"], target) for c in cs]
         fin_e = np.array([c["eval_zmp_rms_mm"][-1] for c in cs], float)
-        fin_b = np.array([c["zmp_rms_mm"][-1] for c in cs], float)
+        fin_b = np.array([np.nan if c["zmp_rms_mm"][-1] is None else c["zmp_rms_mm"][-1]
+                          for c in cs], float)          # None: every rollout of the batch fell
         reached = [h for h in hits if h is not None]
         med = float(np.median([math.inf if h is None else h for h in hits]))
         rows.append({
             "learner": l, "policy": p, "seeds": len(cs),
             "final_eval_mm": (float(fin_e.mean()), float(fin_e.std())),
-            "final_batch_mm": (float(fin_b.mean()), float(fin_b.std())),
+            "final_batch_mm": ((float(np.nanmean(fin_b)), float(np.nanstd(fin_b)))
+                               if np.isfinite(fin_b).any() else (None, None)),
             "to_target": hits, "to_target_median": None if math.isinf(med) else med,
             "to_target_range": (min(reached), max(reached)) if reached else None,
             "not_reached": sum(h is None for h in hits),
@@ -356,7 +364,9 @@ def summary_markdown(result: dict, curve: str = "eval") -> str:
             tt += f" [{rng[0]}–{rng[1]}]"
         fe, fb = r["final_eval_mm"], r["final_batch_mm"]
         lines.append(f"| {r['learner']} | {r['policy']} | {K[(r['learner'], r['policy'])]} | "
-                     f"{fe[0]:.1f} ± {fe[1]:.1f} | {fb[0]:.1f} ± {fb[1]:.1f} | {tt} | "
+                     f"{fe[0]:.1f} ± {fe[1]:.1f} | "
+                     + ("all fell" if fb[0] is None else f"{fb[0]:.1f} ± {fb[1]:.1f}")
+                     + f" | {tt} | "
                      f"{r['not_reached']}/{r['seeds']} | {r['falls_train']} / {r['falls_eval']} |")
     ratios = [r for r in rows if "ratio_vs_reinforce" in r]
     if ratios:
@@ -384,9 +394,12 @@ def _figure(result, path):
                            (axes[1], "eval_rollouts", "eval_zmp_rms_mm")):
             n = min(len(c[yk]) for c in cs)
             x = np.array(cs[0][xk][:n])
-            y = np.array([c[yk][:n] for c in cs], float)
-            line, = ax.plot(x, y.mean(0), ls, label=f"{l} / {p} (n={len(cs)})")
-            ax.fill_between(x, y.min(0), y.max(0), alpha=0.15, color=line.get_color())
+            y = np.array([[np.nan if v is None else v for v in c[yk][:n]] for c in cs], float)
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)   # all-NaN columns: a gap
+                line, = ax.plot(x, np.nanmean(y, 0), ls, label=f"{l} / {p} (n={len(cs)})")
+                ax.fill_between(x, np.nanmin(y, 0), np.nanmax(y, 0), alpha=0.15,
+                                color=line.get_color())
     for ax, title in ((axes[0], "training batch"), (axes[1], "σ = 0 evaluation")):
         ax.axhline(result["ctc_only"]["zmp_rms_mm"], color="k", ls=":", lw=1, label="CTC alone")
         ax.axhline(result["target_zmp_rms_mm"], color="grey", ls=":", lw=0.8, label="target")
