@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest tests
+	$(BIN)/python -m pytest tests $(PYTEST_ARGS)
 
 train: $(STAMP)
 	$(BIN)/enac-jax train --config configs/quick.yaml --out runs/quick --overwrite
