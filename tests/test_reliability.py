@@ -102,6 +102,24 @@ def _one_line(err):
 
 
 # --------------------------------------------------------------------------- background CLI runs
+_WATCH = """
+import os, signal, sys, time
+path, pid = sys.argv[1], int(sys.argv[2])
+while True:
+    try:
+        os.kill(pid, 0)
+    except OSError:
+        sys.exit(1)                      # the run ended before its first row
+    try:
+        if os.path.getsize(path) > 0:
+            os.kill(pid, signal.SIGINT)
+            sys.exit(0)
+    except OSError:
+        pass
+    time.sleep(0.005)
+"""
+
+
 class _Proc:
     def __init__(self, name, args, logs):
         self.name, self.args, self.log = name, args, logs / f"{name}.log"
@@ -157,6 +175,10 @@ class _Orchestra(threading.Thread):
         P = self.procs
         self._start("b", TRAIN + ["--out", str(self.b)])
         self._start("c", TRAIN + ["--out", str(self.c), "--set", "train.checkpoint_every=10"])
+        # the SIGINT comes from a watcher PROCESS: this thread shares the GIL with the in-process
+        # tests, whose tracing and lowering can hold it for seconds (c then finished unsignalled)
+        watcher = subprocess.Popen([sys.executable, "-c", _WATCH, str(self.c / "metrics.jsonl"),
+                                    str(P["c"].p.pid)])
         kill_at = sigint_sent = None
         t_end = time.time() + RUNS_TIMEOUT_S
         while time.time() < t_end:
@@ -183,8 +205,7 @@ class _Orchestra(threading.Thread):
                 self.info.setdefault("b_killed", False)
                 self._start("b_resume", ["train", "--resume", str(self.b), "--no-progress"])
             c = P["c"]
-            if sigint_sent is None and not c.done() and _rows(self.c):
-                c.p.send_signal(signal.SIGINT)
+            if sigint_sent is None and watcher.poll() is not None:
                 sigint_sent = now
             if c.done() and "c_resume" not in P:
                 self.info["c_steps_at_exit"] = _steps(self.c)
@@ -644,8 +665,11 @@ def test_sigint_saves_checkpoint_exits_130_and_resumes(runs, run_a, trainer1):
     # checkpoint_every=10: the only checkpoint when it stopped is the one the handler wrote,
     # at the last update whose row is in metrics.jsonl
     k = len(info["c_rows_at_exit"])
-    assert k >= 1 and info["c_steps_at_exit"] == [k], msg
-    assert f"interrupted: checkpoint at update {k}; continue with --resume" in P["c"].text(), msg
+    # (a SIGINT in the microseconds between row k's write and the state advance saves the state of
+    # update k - 1 instead; row k is then recomputed on resume: nothing lost either way)
+    assert k >= 1 and info["c_steps_at_exit"] in ([k], [k - 1] if k > 1 else []), msg
+    done = info["c_steps_at_exit"][0] if info["c_steps_at_exit"] else 0
+    assert f"interrupted: checkpoint at update {done}; continue with --resume" in P["c"].text(), msg
     assert P["c_resume"].rc == 0, msg
     assert _rows(runs.c) == _rows(run_a), msg
     tc, step = train.restore_state(runs.c, trainer1.init_state())
