@@ -202,16 +202,28 @@ def test_generalise_condition_configs():
 
 # --------------------------------------------------------------------------- seeds as one program
 def test_vmapped_seeds_equal_the_seed_by_seed_updates():
-    """Two seeds of ENAC as ONE vmapped program (compare --vmap-seeds) = each seed's own update
-    (the test_train shapes: that program comes from the cache), up to float32 reassociation."""
-    cfg = _cfg()
-    tr = train.Trainer(cfg)
-    update, _, ts = compare.vmapped_seeds(tr, [0, 3])
-    ts1, m = update(ts)
-    for i, seed in enumerate([0, 3]):
-        s, mi = tr.update(tr.init_state().replace(key=jax.random.PRNGKey(seed)))
-        np.testing.assert_allclose(np.asarray(ts1.theta[i]), np.asarray(s.theta), rtol=2e-4, atol=2e-5)
-        np.testing.assert_array_equal(np.asarray(ts1.key[i]), np.asarray(s.key))
+    """Three seeds of ENAC as ONE vmapped program (compare --vmap-seeds) = each seed's own update,
+    twice in a row, up to float32 reassociation. The stand-in episode of test_distributed (same
+    rollout signature and outputs, no MJX) keeps the compile to seconds."""
+    from test_distributed import _fake_episode_cls
+    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml",
+                      ["enac.batch_size=8", "enac.eps_kl=0.5", "enac.post_step_decay=0.5"])
+    ep = _fake_episode_cls()()
+    ep._fixed_dev = (jnp.zeros(12, jnp.float32), jnp.zeros(12, jnp.float32))
+    tr = train.Trainer(cfg, ep)
+    seeds = [0, 3, 7]
+    update, evaluate, ts = compare.vmapped_seeds(tr, seeds)
+    ts, m = update(ts)
+    ts, m = update(ts)
+    for i, seed in enumerate(seeds):
+        s = tr.init_state().replace(key=jax.random.PRNGKey(seed))
+        s, _ = tr.update(s)
+        s, mi = tr.update(s)
+        np.testing.assert_allclose(np.asarray(ts.theta[i]), np.asarray(s.theta), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(ts.stats.A[i]), np.asarray(s.stats.A), rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(ts.key[i]), np.asarray(s.key))
         for k in ("ret", "zmp_rms_mm"):
-            np.testing.assert_allclose(float(m[k][i]), float(mi[k]), rtol=1e-4)
-    assert not np.allclose(np.asarray(ts1.theta[0]), np.asarray(ts1.theta[1]))  # seeds differ
+            np.testing.assert_allclose(float(m[k][i]), float(mi[k]), rtol=1e-5)
+    assert not np.allclose(np.asarray(ts.theta[0]), np.asarray(ts.theta[1]))  # seeds differ
+    st, fell = evaluate(ts.theta)
+    assert np.asarray(fell).shape == (3, 1) and len(compare._eval_rows(st, fell)) == 3

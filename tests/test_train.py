@@ -70,7 +70,8 @@ def test_resume_refuses_changed_config(runs, tmp_path, capsys):
 
 def test_init_from_and_eval(runs, tmp_path):
     cfg, a, b = runs
-    cfg1 = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR[:-2] + ["train.updates=1"])
+    # the same shapes and constants as run a (eps_kl baked into the update): the program is reused
+    cfg1 = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR + ["train.updates=1"])
     c = train.train(cfg1, tmp_path / "c", init_from=str(a), progress=False)
     assert len(_rows(c)) == 1
     cfg_a, tr, ts = train.load_run(a)
