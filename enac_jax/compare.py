@@ -83,6 +83,19 @@ def vmapped_seeds(tr, seeds):
     return update, evaluate, ts
 
 
+def _new_curve(learner, policy, seed, K, **extra):
+    return {"learner": learner, "policy": policy, "seed": int(seed), "K": K, **extra,
+            "rollouts": [], "zmp_rms_mm": [], "return": [], "fell": [], "wall_s": [],
+            "eval_update": [], "eval_rollouts": [], "eval_zmp_rms_mm": [], "eval_fell": []}
+
+
+def _add_eval(curve, update, rollouts, zmp_mm, fell):
+    curve["eval_update"].append(update)
+    curve["eval_rollouts"].append(rollouts)
+    curve["eval_zmp_rms_mm"].append(zmp_mm)
+    curve["eval_fell"].append(fell)
+
+
 def _eval_rows(st, fell):
     """Per seed (RMS ZMP [mm], fell) from vmapped EpisodeStats of shape (S, 1)."""
     st = jax.device_get(st)
@@ -94,17 +107,11 @@ def _eval_rows(st, fell):
 def _run_vmapped(tr, learner, pol, seeds, cfg, eval_every, bar=None):
     """Curves of every seed in ``seeds`` from one vmapped program (see :func:`vmapped_seeds`)."""
     update, evaluate, ts = vmapped_seeds(tr, seeds)
-    curves = [{"learner": learner, "policy": pol, "seed": int(s), "K": tr.K, "vmapped_seeds": len(seeds),
-               "rollouts": [], "zmp_rms_mm": [], "return": [], "fell": [], "wall_s": [],
-               "eval_update": [], "eval_rollouts": [], "eval_zmp_rms_mm": [], "eval_fell": []}
-              for s in seeds]
+    curves = [_new_curve(learner, pol, s, tr.K, vmapped_seeds=len(seeds)) for s in seeds]
 
     def do_eval(u):
         for c, (z, fl) in zip(curves, _eval_rows(*evaluate(ts.theta))):
-            c["eval_update"].append(u)
-            c["eval_rollouts"].append(u * tr.batch)
-            c["eval_zmp_rms_mm"].append(z)
-            c["eval_fell"].append(fl)
+            _add_eval(c, u, u * tr.batch, z, fl)
 
     t_run = time.time()
     do_eval(0)
@@ -209,16 +216,10 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
         result["budget"]["rollouts_per_update"] = tr.batch
         # the seed only sets the rollout keys (the learners' init takes no key; θ0 is the same)
         ts = tr.init_state().replace(key=jax.random.PRNGKey(seed))
-        curve = {"learner": learner, "policy": pol, "seed": seed, "K": tr.K,
-                 "rollouts": [], "zmp_rms_mm": [], "return": [], "fell": [], "wall_s": [],
-                 "eval_update": [], "eval_rollouts": [], "eval_zmp_rms_mm": [], "eval_fell": []}
+        curve = _new_curve(learner, pol, seed, tr.K)
 
         def evaluate(u):
-            z, fl = _eval(ev, ts.theta)
-            curve["eval_update"].append(u)
-            curve["eval_rollouts"].append(u * tr.batch)
-            curve["eval_zmp_rms_mm"].append(z)
-            curve["eval_fell"].append(fl)
+            _add_eval(curve, u, u * tr.batch, *_eval(ev, ts.theta))
 
         t_run = time.time()
         evaluate(0)

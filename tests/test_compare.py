@@ -2,6 +2,7 @@
 episode, the compare table (rollouts-to-target, ENAC/REINFORCE ratio) and the generalisation
 conditions.  One MJX compile in this file (the push test's control step)."""
 import copy
+import dataclasses
 import json
 import math
 
@@ -227,3 +228,9 @@ def test_vmapped_seeds_equal_the_seed_by_seed_updates():
     assert not np.allclose(np.asarray(ts.theta[0]), np.asarray(ts.theta[1]))  # seeds differ
     st, fell = evaluate(ts.theta)
     assert np.asarray(fell).shape == (3, 1) and len(compare._eval_rows(st, fell)) == 3
+    # the study's driver over the same program: curves per seed, σ = 0 evaluations before and after
+    c2 = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, updates=2))
+    curves = compare._run_vmapped(tr, "enac", "fuzzy", seeds, c2, eval_every=1)
+    assert [c["seed"] for c in curves] == seeds and all(c["vmapped_seeds"] == 3 for c in curves)
+    assert all(c["rollouts"] == [8, 16] and c["eval_update"] == [0, 1, 2] for c in curves)
+    np.testing.assert_allclose(curves[1]["zmp_rms_mm"][-1], float(m["zmp_rms_mm"][1]), rtol=1e-5)

@@ -35,11 +35,11 @@ def test_window_is_one_two_phase_step(setup):
     assert np.linalg.norm(ref.dq0[0, :3]) > 0.3              # starts mid-gait, base moving
 
 
-def test_forward_kinematics_matches_plan(setup):
-    cfg, m, spec, ref = setup
+def fk_errors(m, spec, ref, every=7):
+    """Worst |FK − plan| of the soles and the CoM [m], and the worst sole tilt ‖R − I‖ (MuJoCo C)."""
     d = mujoco.MjData(m)
     worst_feet = worst_com = worst_tilt = 0.0
-    for i in range(0, ref.horizon, 7):
+    for i in range(0, ref.horizon, every):
         d.qpos[:] = ref.q0[i]
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
@@ -48,6 +48,12 @@ def test_forward_kinematics_matches_plan(setup):
             worst_feet = max(worst_feet, np.abs(d.site_xpos[s] - ref.feet[i, k]).max())
             worst_tilt = max(worst_tilt, np.abs(d.site_xmat[s].reshape(3, 3) - np.eye(3)).max())
         worst_com = max(worst_com, np.abs(d.subtree_com[spec.base_body] - ref.com[i]).max())
+    return worst_feet, worst_com, worst_tilt
+
+
+def test_forward_kinematics_matches_plan(setup):
+    cfg, m, spec, ref = setup
+    worst_feet, worst_com, worst_tilt = fk_errors(m, spec, ref)
     assert worst_feet < 1e-3 and worst_com < 1e-3
     assert worst_tilt < 1e-4                                  # soles flat
     stance = 0 if ref.info["stance"] == "right" else 1

@@ -65,18 +65,9 @@ def test_window_spans_consecutive_steps_and_stance_alternates(setup):
 
 
 def test_forward_kinematics_tracks_plan(setup):
+    from test_gait import fk_errors
     cfg, m, spec, ref, one = setup
-    d = mujoco.MjData(m)
-    worst_feet = worst_com = worst_tilt = 0.0
-    for i in range(0, ref.horizon, 7):
-        d.qpos[:] = ref.q0[i]
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        for k in range(2):
-            s = spec.sole_sites[k]
-            worst_feet = max(worst_feet, np.abs(d.site_xpos[s] - ref.feet[i, k]).max())
-            worst_tilt = max(worst_tilt, np.abs(d.site_xmat[s].reshape(3, 3) - np.eye(3)).max())
-        worst_com = max(worst_com, np.abs(d.subtree_com[spec.base_body] - ref.com[i]).max())
+    worst_feet, worst_com, worst_tilt = fk_errors(m, spec, ref)
     assert worst_feet < 1e-3 and worst_com < 1e-3 and worst_tilt < 1e-4
 
 
