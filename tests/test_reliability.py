@@ -124,8 +124,12 @@ class _Proc:
     def __init__(self, name, args, logs):
         self.name, self.args, self.log = name, args, logs / f"{name}.log"
         self._fh = open(self.log, "w")
+        # SIG_DFL for SIGINT in the child: a suite started in the background by a non-interactive
+        # shell (`make test &`) inherits SIGINT ignored, and Python then installs no
+        # KeyboardInterrupt handler, so the SIGINT test would measure the shell, not the code
         self.p = subprocess.Popen([sys.executable, "-m", "enac_jax.cli", *args], cwd=ROOT,
-                                  env=_subprocess_env(), stdout=self._fh, stderr=subprocess.STDOUT)
+                                  env=_subprocess_env(), stdout=self._fh, stderr=subprocess.STDOUT,
+                                  preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         self.t0, self.t1 = time.time(), None
 
     def done(self):
