@@ -74,6 +74,11 @@ def _fail(msg: str) -> int:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    # mujoco.mjx prints "Failed to import warp" on STDOUT when MuJoCo Warp is absent; keep
+    # stdout for results (`enac-jax eval … > summary.json` must be valid JSON)
+    import contextlib
+    with contextlib.redirect_stdout(sys.stderr):
+        import mujoco.mjx  # noqa: F401
     if argv[:1] == ["bench"]:          # pass every flag through to benchmarks/throughput.py
         import runpy
         from .config import PACKAGE_ROOT

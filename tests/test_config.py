@@ -72,6 +72,7 @@ def test_cli_bad_input_exit_2_nothing_written(tmp_path):
         assert r.returncode == 2, (args, r.stderr)
         lines = [l for l in r.stderr.strip().splitlines() if not l.startswith("Failed to import")]
         assert len(lines) == 1, r.stderr
+        assert r.stdout == "", r.stdout      # stdout is for results (mjx's warp notice goes to stderr)
         assert not out.exists()
     foreign = tmp_path / "foreign"
     foreign.mkdir()
