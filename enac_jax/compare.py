@@ -35,6 +35,7 @@ import jax
 import numpy as np
 
 from .config import Config, ConfigError, from_dict, to_dict
+from .env import summarize
 
 
 # --------------------------------------------------------------------------- study
@@ -47,10 +48,8 @@ def _eval(tr, theta):
     """σ = 0 rollout of θ at the config's nominal initial deviation: (RMS ZMP [mm], fell)."""
     st, fell, _ = tr.evaluate(theta, jax.random.PRNGKey(0), mode="mean", record=False, n=1,
                               deviation=tr.ep._fixed_dev)
-    st = jax.device_get(st)
-    n = max(float(np.asarray(st.n)[0]), 1.0)
-    rx, ry = math.sqrt(float(np.asarray(st.sx2)[0]) / n), math.sqrt(float(np.asarray(st.sy2)[0]) / n)
-    return 1e3 * math.hypot(rx, ry), bool(np.asarray(fell)[0])
+    s = summarize(jax.device_get(st), np.asarray(fell), tr.ep.horizon)
+    return s["zmp_rms_mm"], bool(s["fell"])
 
 
 def _key(c):
@@ -96,12 +95,14 @@ def _add_eval(curve, update, rollouts, zmp_mm, fell):
     curve["eval_fell"].append(fell)
 
 
-def _eval_rows(st, fell):
+def _eval_rows(st, fell, horizon):
     """Per seed (RMS ZMP [mm], fell) from vmapped EpisodeStats of shape (S, 1)."""
-    st = jax.device_get(st)
-    n = np.maximum(np.asarray(st.n)[:, 0], 1.0)
-    r = 1e3 * np.sqrt((np.asarray(st.sx2)[:, 0] + np.asarray(st.sy2)[:, 0]) / n)
-    return [(float(v), bool(f)) for v, f in zip(r, np.asarray(fell)[:, 0])]
+    st, fell = jax.device_get(st), np.asarray(fell)
+    rows = []
+    for i in range(fell.shape[0]):
+        s = summarize(jax.tree_util.tree_map(lambda x: x[i], st), fell[i], horizon)
+        rows.append((s["zmp_rms_mm"], bool(s["fell"])))
+    return rows
 
 
 def _run_vmapped(tr, learner, pol, seeds, cfg, eval_every, bar=None):
@@ -110,7 +111,7 @@ def _run_vmapped(tr, learner, pol, seeds, cfg, eval_every, bar=None):
     curves = [_new_curve(learner, pol, s, tr.K, vmapped_seeds=len(seeds)) for s in seeds]
 
     def do_eval(u):
-        for c, (z, fl) in zip(curves, _eval_rows(*evaluate(ts.theta))):
+        for c, (z, fl) in zip(curves, _eval_rows(*evaluate(ts.theta), tr.ep.horizon)):
             _add_eval(c, u, u * tr.batch, z, fl)
 
     t_run = time.time()

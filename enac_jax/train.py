@@ -145,15 +145,16 @@ class Trainer:
         e = self.cfg.enac
         key, k_roll = jax.random.split(ts.key)
         probe = self.cfg.train.probe
-        explore = (jnp.arange(self.batch) > 0).astype(jnp.float32) if probe else None
+        learn = jnp.arange(self.batch) > 0          # train.probe: rollout 0 is not learned from
+        explore = learn.astype(jnp.float32) if probe else None
         psi, R, st, fell, _ = self.rollouts(ts.theta, k_roll, self.batch, explore=explore)
         finite = jnp.all(jnp.isfinite(psi), axis=1) & jnp.isfinite(R)
         ok = finite & ~fell
         if probe:   # rollout 0 is the σ = 0 probe: reported, never learned from
             probe_st = jax.tree_util.tree_map(lambda x: x[:1], st)
             probe_m = _episode_metrics(probe_st, fell[:1], ~fell[:1])
-            ok = ok & (jnp.arange(ok.shape[0]) > 0)
-            fall_frac = 1.0 - jnp.sum(ok.astype(jnp.float32)) / max(ok.shape[0] - 1, 1)
+            ok = ok & learn
+            fall_frac = 1.0 - jnp.sum(ok.astype(jnp.float32)) / max(self.batch - 1, 1)
         else:
             fall_frac = 1.0 - jnp.mean(ok.astype(jnp.float32))
         skip = fall_frac > e.max_fall_fraction
@@ -480,13 +481,13 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
         bar.close()
     if int(ts.update) >= total:
         _save_traces(tr, ts.theta, out / "traces_last.npz", write=main)
-    if int(ts.update) >= total and main:
-        try:
-            from . import plots
-        except ImportError as e:  # e.g. a GPU image without matplotlib: `enac-jax plot` later
-            print(f"warning: no figures ({e}); run `enac-jax plot --run {out}`", file=sys.stderr)
-        else:
-            plots.plot_run(out)
+        if main:
+            try:
+                from . import plots
+            except ImportError as e:  # e.g. a GPU image without matplotlib: `enac-jax plot` later
+                print(f"warning: no figures ({e}); run `enac-jax plot --run {out}`", file=sys.stderr)
+            else:
+                plots.plot_run(out)
     if main:
         print(f"done: {int(ts.update)} updates in {time.time() - t_start:.1f} s -> {out}",
               file=sys.stderr)

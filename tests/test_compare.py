@@ -227,7 +227,7 @@ def test_vmapped_seeds_equal_the_seed_by_seed_updates():
             np.testing.assert_allclose(float(m[k][i]), float(mi[k]), rtol=1e-5)
     assert not np.allclose(np.asarray(ts.theta[0]), np.asarray(ts.theta[1]))  # seeds differ
     st, fell = evaluate(ts.theta)
-    assert np.asarray(fell).shape == (3, 1) and len(compare._eval_rows(st, fell)) == 3
+    assert np.asarray(fell).shape == (3, 1) and len(compare._eval_rows(st, fell, ep.horizon)) == 3
     # the study's driver over the same program: curves per seed, σ = 0 evaluations before and after
     c2 = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, updates=2))
     curves = compare._run_vmapped(tr, "enac", "fuzzy", seeds, c2, eval_every=1)
