@@ -42,6 +42,8 @@ def parse_args(argv=None):
     p.add_argument("--target-frac", type=float, default=0.5)
     p.add_argument("--max-updates", type=int, default=None, help="default: train.updates")
     p.add_argument("--out", default=None)
+    p.add_argument("--cache", default=None, metavar="DIR",
+                   help="persistent compile cache (default none: the cold time, compile included)")
     a = p.parse_args(argv)
     if not 0 < a.target_frac < 1:
         p.error("--target-frac: must be in (0, 1)")
@@ -62,7 +64,13 @@ def _write(path, data):
 
 def main(argv=None) -> int:
     a = parse_args(argv)
+    # the CLI's settings (GPU autotune flag), with the compile cache only where asked for
+    os.environ["ENAC_JAX_CACHE_DIR"] = a.cache or ""
+    from enac_jax.runtime import configure
+    configure()
     import jax
+    if not a.cache:
+        jax.config.update("jax_enable_compilation_cache", False)
     import numpy as np
 
     from enac_jax.config import ConfigError, load
@@ -93,6 +101,7 @@ def main(argv=None) -> int:
     res = dict(complete=False, config=a.config, overrides=a.overrides, device=str(jax.devices()[0]),
                device_count=jax.device_count(), platform=jax.default_backend(),
                host=platform.node(), jax=jax.__version__, date=time.strftime("%Y-%m-%dT%H:%M:%S"),
+               xla_flags=os.environ.get("XLA_FLAGS", ""), cache=a.cache,
                batch=tr.batch, K=tr.K, horizon=tr.ep.horizon, learner=cfg.train.learner,
                import_s=round(tc - T_IMPORT, 2), ctc_s=round(t_ctc, 2), setup_s=round(t_setup, 2),
                ctc_rms_mm=ctc, ctc_fell=ctc_fell, target_frac=a.target_frac, target_mm=target,

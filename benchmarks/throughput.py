@@ -587,6 +587,7 @@ def environment() -> dict:
     return dict(device=str(jax.devices()[0]), platform=jax.default_backend(),
                 device_count=jax.device_count(), host=platform.node(), cores=usable_cores(),
                 versions=vers, python=platform.python_version(),
+                xla_flags=os.environ.get("XLA_FLAGS", ""),
                 date=datetime.datetime.now().astimezone().isoformat(timespec="seconds"))
 
 
@@ -602,6 +603,12 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["--"]:           # `enac-jax bench -- ARGS` passes the separator through
         argv = argv[1:]
+    # the CLI's settings (GPU autotune flag); no persistent cache: compile times are cold
+    os.environ["ENAC_JAX_CACHE_DIR"] = ""
+    from enac_jax.runtime import configure
+    configure()
+    import jax
+    jax.config.update("jax_enable_compilation_cache", False)   # also under `enac-jax bench`
     try:
         a = parse_args(argv)
         from enac_jax.config import ConfigError

@@ -74,6 +74,8 @@ def _fail(msg: str) -> int:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    from .runtime import configure
+    configure()                        # compile cache and GPU compile flags, before JAX starts
     # mujoco.mjx prints "Failed to import warp" on STDOUT when MuJoCo Warp is absent; keep
     # stdout for results (`enac-jax eval … > summary.json` must be valid JSON)
     import contextlib

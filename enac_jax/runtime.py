@@ -1,0 +1,48 @@
+"""Process-wide JAX settings for the command line (``enac-jax …``), applied before JAX starts.
+
+* A persistent XLA compilation cache, so that a second run of the same config loads its compiled
+  programs instead of compiling them again (H100, ``configs/gpu.yaml``: time to the learning
+  target 59 s cold, 16 s warm; RESULTS §5d). Directory: ``$ENAC_JAX_CACHE_DIR``, else
+  ``$XDG_CACHE_HOME/enac-jax/xla``, else ``~/.cache/enac-jax/xla``; ``ENAC_JAX_CACHE_DIR=""``
+  turns it off. A cache directory already configured (``JAX_COMPILATION_CACHE_DIR``, or
+  ``jax.config`` in the calling process) wins.
+* ``--xla_gpu_autotune_level=0`` added to ``XLA_FLAGS`` unless the user's flags already name an
+  autotune level: GEMM autotuning is a third of the GPU compile of the update program (77 → 54 s)
+  and the MJX step's matrices are too small for the choice of kernel to matter (RESULTS §5d).
+  No effect on the CPU.
+
+The library itself (``import enac_jax``) changes no global setting; only the CLI calls this.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def cache_dir() -> Path | None:
+    v = os.environ.get("ENAC_JAX_CACHE_DIR")
+    if v is not None:
+        return Path(v).expanduser() if v.strip() else None
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "enac-jax" / "xla"
+
+
+def configure() -> dict:
+    """Apply the settings above; returns what was set (for logs and tests)."""
+    done = {}
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_gpu_autotune_level" not in flags:
+        os.environ["XLA_FLAGS"] = (flags + " --xla_gpu_autotune_level=0").strip()
+        done["XLA_FLAGS"] = os.environ["XLA_FLAGS"]
+    import jax
+    if not jax.config.jax_compilation_cache_dir:   # the user's (or a test session's) cache wins
+        d = cache_dir()
+        if d is not None:
+            try:
+                d.mkdir(parents=True, exist_ok=True)
+            except OSError:
+                return done          # read-only home: run without the cache
+            jax.config.update("jax_compilation_cache_dir", str(d))
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+            done["cache_dir"] = str(d)
+    return done

@@ -1,0 +1,41 @@
+"""enac_jax.runtime: the CLI's process-wide JAX settings (compile cache, GPU autotune flag).
+
+Each case runs in a fresh interpreter: XLA_FLAGS and the cache directory are per process."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+PROBE = ("import json, os, jax; from enac_jax.runtime import configure; done = configure(); "
+         "print(json.dumps(dict(done=done, flags=os.environ.get('XLA_FLAGS', ''), "
+         "cache=jax.config.jax_compilation_cache_dir)))")
+
+
+def _probe(**env):
+    e = {k: v for k, v in os.environ.items()
+         if k not in ("XLA_FLAGS", "JAX_COMPILATION_CACHE_DIR", "ENAC_JAX_CACHE_DIR")}
+    e.update(env)
+    out = subprocess.run([sys.executable, "-c", PROBE], env=e, cwd=ROOT, capture_output=True,
+                         text=True, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def test_cache_dir_and_autotune_flag(tmp_path):
+    r = _probe(ENAC_JAX_CACHE_DIR=str(tmp_path / "c"), XLA_FLAGS="--xla_dump_to=/dev/null")
+    assert r["cache"] == str(tmp_path / "c") and (tmp_path / "c").is_dir()
+    assert r["flags"].split() == ["--xla_dump_to=/dev/null", "--xla_gpu_autotune_level=0"]
+
+
+def test_user_settings_win(tmp_path):
+    r = _probe(ENAC_JAX_CACHE_DIR=str(tmp_path / "ours"), JAX_COMPILATION_CACHE_DIR=str(tmp_path / "theirs"),
+               XLA_FLAGS="--xla_gpu_autotune_level=4")
+    assert r["cache"] == str(tmp_path / "theirs") and not (tmp_path / "ours").exists()
+    assert r["flags"] == "--xla_gpu_autotune_level=4" and r["done"] == {}
+
+
+def test_cache_off_and_xdg_default(tmp_path):
+    assert _probe(ENAC_JAX_CACHE_DIR="")["cache"] in (None, "")
+    r = _probe(XDG_CACHE_HOME=str(tmp_path))
+    assert r["cache"] == str(tmp_path / "enac-jax" / "xla")
