@@ -19,7 +19,7 @@ Two forms, ``controller.form``:
 Hot loop: Ĥa* + ĥ is one recursive Newton-Euler pass of the estimated model with acceleration a*
 (``mjx.rne(flg_acc=True)``); no mass matrix is formed. It reuses the kinematics MJX has already
 computed for the true model (body poses are the same; only xipos moves with the estimated CoM),
-then recomputes the CoM-frame inertias and velocities for the estimated masses.
+and forms only the estimated link inertias (cinert): see :func:`estimated_rne`.
 """
 from __future__ import annotations
 
@@ -103,16 +103,32 @@ def desired_acceleration(spec, gains, qpos, qvel, q0, dq0, ddq0):
 
 
 # --------------------------------------------------------------------------- the hot path
-def estimated_rne(mx_hat, d, qacc):
-    """Ĥ qacc + ĥ of the estimated model reusing d's kinematics (xpos, xmat, xquat, cdof axes).
+def _inert_com(inert, ximat, off, mass):
+    """MuJoCo's cinert of one body: (triu of the rotational inertia about the frame point,
+    mass × offset, mass), the body's inertia moved to a frame at ``off`` from its CoM."""
+    h = jnp.cross(off, -jnp.eye(3, dtype=off.dtype))
+    I = (ximat * inert) @ ximat.T + (h @ h.T) * mass
+    return jnp.concatenate([I[jnp.array([0, 1, 2, 0, 0, 1]), jnp.array([0, 1, 2, 1, 2, 2])],
+                            off * mass, mass[None]])
 
-    d must hold fresh kinematics of the current state (after ``mjx.fwd_position``).
+
+def estimated_rne(mx_hat, d, qacc):
+    """Ĥ qacc + ĥ of the estimated model, reusing everything kinematic that MJX has computed.
+
+    d must hold the true model's position and velocity stages of the current state (after
+    ``mjx.fwd_position`` and ``mjx.fwd_velocity``). MJX expresses spatial quantities in a frame
+    at each tree's subtree CoM; the frame point is a convention, not physics, so the true
+    model's point serves the estimated model too: ``cdof``, ``cvel`` and ``cdof_dot`` are pure
+    kinematics in that frame and are reused as they are. Only the estimated link inertias
+    ``cinert`` are formed (one flat pass over the bodies), then one Newton-Euler pass (two tree
+    sweeps) gives Ĥ qacc + ĥ. Skipped: the estimated model's ``com_pos`` and ``com_vel``
+    (two more tree sweeps), which the earlier version recomputed.
     """
     xipos = d.xpos + jnp.einsum("bij,bj->bi", d.xmat, mx_hat.body_ipos)
-    dh = d.replace(xipos=xipos)
-    dh = smooth.com_pos(mx_hat, dh)
-    dh = smooth.com_vel(mx_hat, dh)
-    dh = smooth.rne(mx_hat, dh.replace(qacc=qacc), flg_acc=True)
+    off = xipos - d.subtree_com[np.asarray(mx_hat.body_rootid)]
+    cinert = jax.vmap(_inert_com)(mx_hat.body_inertia, d.ximat, off, mx_hat.body_mass)
+    dh = d.tree_replace({"_impl.cinert": cinert}).replace(qacc=qacc)
+    dh = smooth.rne(mx_hat, dh, flg_acc=True)
     return dh.qfrc_bias + mx_hat.dof_armature * qacc, dh
 
 

@@ -33,7 +33,7 @@ def test_estimated_model_and_hot_path(episode):
         mx = mjx.put_model(m)
         mxh = mjx.put_model(mh)
         d = mjx.make_data(mx).replace(qpos=jnp.asarray(q), qvel=jnp.asarray(v))
-        d = mjx.kinematics(mx, d)
+        d = mjx.fwd_velocity(mx, mjx.fwd_position(mx, d))
         b, _ = controller.estimated_rne(mxh, d, jnp.asarray(a))
         rb = dynamics.RigidBodyModel.from_mujoco(mh)
         ref = dynamics.inverse_dynamics(rb, jnp.asarray(q), jnp.asarray(v), jnp.asarray(a))
