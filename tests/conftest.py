@@ -10,7 +10,5 @@ _CACHE = Path(os.environ.get("ENAC_JAX_TEST_CACHE", Path(__file__).resolve().par
                              / ".pytest_cache" / "jax_cache"))
 _CACHE.mkdir(parents=True, exist_ok=True)
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
-# CLI children (test_reliability, test_cli) share it: enac_jax.runtime reads ENAC_JAX_CACHE_DIR
-os.environ.setdefault("ENAC_JAX_CACHE_DIR", str(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
