@@ -181,3 +181,34 @@ def test_mujoco_c_tracks_reference(setup):
     assert res["last_k"] == ep.horizon
     assert abs(q[2] - ep.ref.q0[-1][2]) < 0.03
     assert np.sqrt(np.mean((q[7:] - ep.ref.q0[-1][7:]) ** 2)) < 0.05
+
+
+# --------------------------------------------------------------------------- profile_step.py
+def test_profile_trace_summary(tmp_path):
+    """summarize_trace on a hand-made perfetto trace: only device stream events count, overlapping
+    kernels are counted once in the busy time, and the shares add up."""
+    import gzip
+
+    import profile_step as ps
+    ev = [dict(ph="M", pid=1, name="process_name", args=dict(name="/host:CPU")),
+          dict(ph="M", pid=2, name="process_name", args=dict(name="/device:GPU:0")),
+          dict(ph="M", pid=2, tid=7, name="thread_name", args=dict(name="Stream #13(Compute)")),
+          dict(ph="M", pid=2, tid=8, name="thread_name", args=dict(name="XLA Ops")),
+          dict(ph="X", pid=1, tid=1, ts=0, dur=1000, name="host"),
+          dict(ph="X", pid=2, tid=8, ts=0, dur=1000, name="op view"),
+          dict(ph="X", pid=2, tid=7, ts=0, dur=10, name="fusion_a"),
+          dict(ph="X", pid=2, tid=7, ts=5, dur=10, name="fusion_b"),     # overlaps a by 5
+          dict(ph="X", pid=2, tid=7, ts=40, dur=20, name="fusion_a"),
+          dict(ph="X", pid=2, tid=7, ts=90, dur=10, name="fusion_c")]
+    d = tmp_path / "plugins" / "profile" / "x"
+    d.mkdir(parents=True)
+    with gzip.open(d / "perfetto_trace.json.gz", "wt") as fh:
+        json.dump(dict(traceEvents=ev), fh)
+    r = ps.summarize_trace(tmp_path, steps=2)
+    assert r["kernels"] == 4 and r["kernels_per_step"] == 2
+    assert r["span_us"] == 100 and r["busy_us"] == 15 + 20 + 10
+    assert r["busy_fraction"] == pytest.approx(0.45)
+    assert r["mean_kernel_us"] == pytest.approx(50 / 4)
+    assert [t["name"] for t in r["top"]] == ["fusion_a", "fusion_b", "fusion_c"]
+    assert r["top"][0]["calls"] == 2 and sum(t["share"] for t in r["top"]) == pytest.approx(1.0)
+    assert ps.summarize_trace(tmp_path / "none", steps=1)["kernels"] is None
