@@ -9,7 +9,7 @@
 * ``--xla_gpu_autotune_level=0`` added to ``XLA_FLAGS`` unless the user's flags already name an
   autotune level: GEMM autotuning is a third of the GPU compile of the update program (77 → 54 s)
   and the MJX step's matrices are too small for the choice of kernel to matter (RESULTS §5d).
-  No effect on the CPU.
+  Not added where no GPU plugin is installed.
 
 The library itself (``import enac_jax``) changes no global setting; only the CLI calls this.
 """
@@ -27,11 +27,22 @@ def cache_dir() -> Path | None:
     return Path(base) / "enac-jax" / "xla"
 
 
+def _gpu_plugin() -> bool:
+    """A CUDA or ROCm plugin of jaxlib is installed (without starting the backend)."""
+    import importlib.util
+    return any(importlib.util.find_spec(n) is not None for n in
+               ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin", "jax_rocm7_plugin"))
+
+
 def configure() -> dict:
-    """Apply the settings above; returns what was set (for logs and tests)."""
+    """Apply the settings above; returns what was set (for logs and tests).
+
+    The autotune flag is added only where a GPU plugin is installed: XLA_FLAGS are part of the
+    persistent cache's key, so a CPU-only process keeps the same key as one that never called this
+    (the test suite's in-process programs and its CLI children share compiled programs)."""
     done = {}
     flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_gpu_autotune_level" not in flags:
+    if "xla_gpu_autotune_level" not in flags and _gpu_plugin():
         os.environ["XLA_FLAGS"] = (flags + " --xla_gpu_autotune_level=0").strip()
         done["XLA_FLAGS"] = os.environ["XLA_FLAGS"]
     import jax
