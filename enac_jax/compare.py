@@ -56,29 +56,53 @@ def _key(c):
     return (c["learner"], c["policy"], int(c["seed"]))
 
 
-def vmapped_seeds(tr, seeds):
+def vmapped_seeds(tr, seeds, mesh=None):
     """(update, evaluate, state) running every seed of one learner × policy as ONE program.
 
-    The TrainStates of the seeds are stacked on a leading axis and ``Trainer._update`` (or
-    ``_update_baseline``) is ``jax.vmap``-ed over it inside one ``jax.jit``; inside, each seed's
-    rollouts still go through ``distributed.batch_map`` (batch axis sharded over the mesh), so a
-    seed axis × batch axis program covers S × batch rollouts per call.  The σ = 0 evaluation is
-    the same vmap of ``Trainer._evaluate`` over the seeds' θ.  Same numbers as the seed-by-seed
-    loop up to float32 reassociation (``tests/test_compare.py``).
+    The TrainStates of the seeds are stacked on a leading axis S and ``Trainer._update`` (or
+    ``_update_baseline``) runs under :func:`distributed.sweep_map` (``jax.vmap`` with
+    ``spmd_axis_name="seeds"`` inside one ``jax.jit``) on a 2-D mesh ``("seeds", "batch")``
+    (:func:`distributed.make_sweep_mesh`; ``mesh`` overrides it): the stacked state (θ, optimizer
+    state, ENAC statistics, keys) is sharded over ``"seeds"`` (gcd(devices, S) devices; 1 on one
+    device -- the same code, no branch), and inside, each seed's rollouts go through
+    ``distributed.batch_map`` over ``"batch"`` (a rollout array is ``P("seeds", "batch")``).  The
+    ENAC statistics stay per seed: ΦᵀΦ and ΦᵀR are reduced over the batch devices of each seed
+    group only.  The σ = 0 evaluation is the same sweep of ``Trainer._evaluate`` over the seeds'
+    θ.  Same numbers as the seed-by-seed loop up to float32 reassociation
+    (``tests/test_compare.py``, ``tests/test_distributed.py`` on 4 fake devices).
+
+    Configs as a sweep axis (several configs that differ only in numbers, e.g.
+    ``policy.sigma_scale`` or ``enac.eps_kl``) is not offered: the Trainer bakes those numbers
+    into its program as Python constants (the optimizer is built from ``enac.eps_kl`` /
+    ``enac.alpha``, the SAM's σ(r) closes over ``policy.sigma_scale``, the reward over its
+    breakpoints), and ``batch_map`` may not close over traced values, so carrying them per sweep
+    member means the Trainer taking them as state or arguments (enac_jax/train.py).  Configs
+    that change shapes (ACTOR layout or kind, batch size, horizon) need separate programs in any
+    case.
     """
+    import copy
+
     import jax.numpy as jnp
+
     from . import distributed
-    fn = tr._update if tr.learner is None else tr._update_baseline
-    states = [tr.init_state().replace(key=jax.random.PRNGKey(int(s))) for s in seeds]
-    ts = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states)
-    update = distributed.on_mesh(jax.jit(jax.vmap(fn)), tr.mesh)
+    seeds = [int(s) for s in seeds]
+    mesh = distributed.make_sweep_mesh(len(seeds)) if mesh is None else mesh
+    if tr.cfg.enac.mode != "sequential":
+        distributed.check_batch(tr.batch, mesh, "enac.batch_size")
+    sw = copy.copy(tr)          # the same Trainer, its rollouts over the sweep mesh's batch axis
+    sw.mesh = mesh
+    fn = sw._update if sw.learner is None else sw._update_baseline
+    states = [tr.init_state().replace(key=jax.random.PRNGKey(s)) for s in seeds]
+    ts = distributed.shard_sweep(jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states), mesh)
+    update = distributed.sweep_map(fn, mesh)
     dev = tr.ep._fixed_dev
     k0 = jax.random.PRNGKey(0)
 
     def ev(theta):
-        st, fell, _ = tr._evaluate(theta, k0, mode="mean", record=False, n=1, deviation=dev)
+        st, fell, _ = sw._evaluate(theta, k0, mode="mean", record=False, n=1, deviation=dev)
         return st, fell
-    evaluate = distributed.on_mesh(jax.jit(jax.vmap(ev)), tr.mesh)
+    evaluate = distributed.sweep_map(ev, mesh)
+    update.mesh = evaluate.mesh = mesh
     return update, evaluate, ts
 
 

@@ -5,9 +5,10 @@
   ``JAX_PROCESS_ID``); without them it does nothing (one host).  It must run before anything
   touches the XLA backend (``jax.devices()``, an array, a model put on the device).
 * :func:`make_mesh` is a ``jax.sharding.Mesh`` of all devices of all processes
-  (``jax.devices()``), batch axis ``"batch"``.  Its axes are ``AxisType.Auto``: XLA's SPMD
-  partitioner inserts the collectives (so the sums over the batch in ``enac.stats_update``,
-  ΦᵀΦ and ΦᵀR, become per-device partial sums plus one all-reduce inside the same jit).
+  (``jax.devices()``), batch axis ``"batch"`` (or any shape: ``shape=``).  Its axes are
+  ``AxisType.Auto``: XLA's SPMD partitioner inserts the collectives (so the sums over the batch
+  in ``enac.stats_update``, ΦᵀΦ and ΦᵀR, become per-device partial sums plus one all-reduce
+  inside the same jit).
 * :func:`batch_map` is ``jax.vmap`` over the leading axis, partitioned over the mesh's batch axis
   with ``jax.shard_map``: each device vmaps its own N/D keys with no communication during the
   episode, and the outputs are batch-sharded global arrays.  The same code runs on one device (a
@@ -20,6 +21,19 @@
   cross-device synchronisation per solver iteration per physics step.  Inside ``shard_map`` that
   test stays per device.  The keys are still constrained to the batch sharding first.
 
+Sweeps (several seeds of one learner × policy as one program, ``compare --vmap-seeds``):
+:func:`make_sweep_mesh` is a 2-D mesh ``("seeds", "batch")`` whose seeds axis has
+:func:`sweep_axis_size` = gcd(device count, number of seeds) devices -- the largest divisor of the
+device count that divides the seeds (1 on one device, or when they share no factor: then every
+device works on every seed's batch, as before).  :func:`sweep_map` is ``jax.vmap(fn,
+spmd_axis_name="seeds")`` under one ``jax.jit``: the stacked per-seed states (leading axis S) are
+placed with ``NamedSharding(mesh, P("seeds"))`` and the outputs keep that sharding; inside ``fn``,
+:func:`batch_map` partitions each seed's rollouts over ``"batch"`` (the vmapped ``shard_map`` and
+sharding constraints get ``"seeds"`` on the leading axis from ``spmd_axis_name``), so a rollout
+array is ``P("seeds", "batch")`` and the sums over the batch (ΦᵀΦ, ΦᵀR) are per seed: partial
+sums plus an all-reduce over the ``"batch"`` devices of each seed group only
+(``tests/test_distributed.py`` checks the replica groups of the compiled update).
+
 Batches that do not divide evenly: the *training* batch (``enac.batch_size``) must be a multiple
 of the device count -- :func:`check_batch` raises :class:`~enac_jax.config.ConfigError` (padding
 would silently spend up to D−1 rollouts per update on nothing).  Every other batch (evaluation
@@ -30,6 +44,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+import math
 import os
 from collections.abc import Callable, Mapping, Sequence
 
@@ -40,13 +55,16 @@ from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec as P
 from .config import ConfigError
 
 BATCH = "batch"
+SEEDS = "seeds"
 ENV_COORDINATOR = "JAX_COORDINATOR_ADDRESS"
 ENV_NUM_PROCESSES = "JAX_NUM_PROCESSES"
 ENV_PROCESS_ID = "JAX_PROCESS_ID"
 
-__all__ = ["BATCH", "distributed_params", "maybe_initialize", "is_main_process", "make_mesh",
-           "batch_sharding", "replicated_sharding", "shard_batch", "replicate", "constrain_batch",
-           "constrain_replicated", "check_batch", "padded_size", "batch_map", "on_mesh", "n_devices"]
+__all__ = ["BATCH", "SEEDS", "distributed_params", "maybe_initialize", "is_main_process",
+           "make_mesh", "batch_sharding", "replicated_sharding", "shard_batch", "replicate",
+           "constrain_batch", "constrain_replicated", "check_batch", "padded_size", "batch_map",
+           "on_mesh", "n_devices", "sweep_axis_size", "make_sweep_mesh", "sweep_sharding",
+           "shard_sweep", "sweep_map"]
 
 
 # --------------------------------------------------------------------------- multi-host
@@ -114,18 +132,26 @@ def is_main_process() -> bool:
 
 
 # --------------------------------------------------------------------------- mesh and shardings
-def make_mesh(axis_names: Sequence[str] = (BATCH,), devices=None) -> Mesh:
-    """A mesh of all devices (``jax.devices()``: every process's) along the first axis name.
+def make_mesh(axis_names: Sequence[str] = (BATCH,), devices=None,
+              shape: Sequence[int] | None = None) -> Mesh:
+    """A mesh of all devices (``jax.devices()``: every process's).
 
-    Further axis names get size 1 (room for a seeds × configs axis).  Axis types are ``Auto``:
-    the partitioner places the collectives (explicit-sharding mode would reject the contraction
+    ``shape`` None: every device along the first axis name, further axis names get size 1.
+    Otherwise one size per axis name, their product the device count (e.g. ``("seeds",
+    "batch")``, ``(2, 2)``; see :func:`make_sweep_mesh`).  Axis types are ``Auto``: the
+    partitioner places the collectives (explicit-sharding mode would reject the contraction
     over the sharded batch axis in ΦᵀΦ without an ``out_sharding``).
     """
     names = tuple(axis_names)
     if not names:
         raise ValueError("make_mesh: at least one axis name")
     devs = list(jax.devices() if devices is None else devices)
-    shape = (len(devs),) + (1,) * (len(names) - 1)
+    if shape is None:
+        shape = (len(devs),) + (1,) * (len(names) - 1)
+    shape = tuple(int(n) for n in shape)
+    if len(shape) != len(names) or math.prod(shape) != len(devs):
+        raise ValueError(f"make_mesh: shape {shape} for axes {names} does not cover the "
+                         f"{len(devs)} devices")
     return jax.make_mesh(shape, names, axis_types=(AxisType.Auto,) * len(names), devices=devs)
 
 
@@ -221,15 +247,18 @@ def batch_map(fn: Callable, mesh: Mesh, *args, axis: str = BATCH, replicated=())
     return out
 
 
-def on_mesh(jitted: Callable, mesh: Mesh, static_argnames: Sequence[str] = ()):
-    """``jitted`` with its array arguments replicated over ``mesh`` first (``jax.device_put``).
+def on_mesh(jitted: Callable, mesh: Mesh, static_argnames: Sequence[str] = (),
+            sharding: NamedSharding | None = None):
+    """``jitted`` with its array arguments placed on ``mesh`` first (``jax.device_put``).
 
-    A jit's cache key includes where its inputs live: a fresh state (uncommitted single-device
-    arrays) and the state an update returns (replicated on the mesh) would otherwise compile the
-    same program twice.  Arguments already replicated on the mesh pass through untouched; ``None``
-    and the ``static_argnames`` are left alone.  ``.lower`` and ``.jitted`` are kept.
+    ``sharding`` None: replicated over the mesh (θ, optimizer state); :func:`sweep_map` passes the
+    sweep sharding ``P("seeds")``.  A jit's cache key includes where its inputs live: a fresh state
+    (uncommitted single-device arrays) and the state an update returns (on the mesh) would
+    otherwise compile the same program twice.  Arguments already placed like that pass through
+    untouched; ``None`` and the ``static_argnames`` are left alone.  ``.lower`` and ``.jitted``
+    are kept.
     """
-    rep = replicated_sharding(mesh)
+    rep = replicated_sharding(mesh) if sharding is None else sharding
     static = frozenset(static_argnames)
     try:
         sig = inspect.signature(jitted)
@@ -256,3 +285,54 @@ def on_mesh(jitted: Callable, mesh: Mesh, static_argnames: Sequence[str] = ()):
     call.lower = lower
     call.jitted = jitted
     return call
+
+
+# --------------------------------------------------------------------------- sweeps
+def sweep_axis_size(n_sweep: int, n_devices_total: int) -> int:
+    """Devices on the seeds axis: the largest divisor of the device count that divides
+    ``n_sweep`` (= gcd; 1 on one device)."""
+    if n_sweep < 1 or n_devices_total < 1:
+        raise ValueError(f"sweep_axis_size: need n_sweep, devices >= 1, got {n_sweep}, "
+                         f"{n_devices_total}")
+    return math.gcd(int(n_sweep), int(n_devices_total))
+
+
+def make_sweep_mesh(n_sweep: int, devices=None) -> Mesh:
+    """2-D mesh ``("seeds", "batch")`` of all devices: :func:`sweep_axis_size` devices on the
+    seeds axis, the rest on the batch axis (seeds outermost: each seed's batch group is a block
+    of consecutive devices -- on a multi-host mesh, the same host where it fits)."""
+    devs = list(jax.devices() if devices is None else devices)
+    g = sweep_axis_size(n_sweep, len(devs))
+    return make_mesh((SEEDS, BATCH), devs, shape=(g, len(devs) // g))
+
+
+def sweep_sharding(mesh: Mesh, axis: str = SEEDS) -> NamedSharding:
+    """Leading (sweep) axis split over ``axis``, replicated over the other axes."""
+    return NamedSharding(mesh, P(axis))
+
+
+def shard_sweep(tree, mesh: Mesh, axis: str = SEEDS):
+    """``jax.device_put`` of every leaf (leading axis S) with the sweep sharding (outside jit)."""
+    return jax.device_put(tree, sweep_sharding(mesh, axis))
+
+
+def sweep_map(fn: Callable, mesh: Mesh, axis: str = SEEDS):
+    """``jax.jit(jax.vmap(fn, spmd_axis_name=axis))`` over the leading axis of every argument.
+
+    Inputs are placed with :func:`sweep_sharding` (on the call, like :func:`on_mesh`), outputs
+    keep it (``out_shardings``; every output must have the leading sweep axis).  ``fn`` may use
+    :func:`batch_map` over the same mesh's ``"batch"`` axis: each sweep member's batch is then
+    partitioned over the batch devices of its own seeds group.  The sweep size must be a multiple
+    of ``mesh.shape[axis]`` (:func:`make_sweep_mesh` makes it so).  Static arguments: bind
+    them with ``functools.partial`` first (every argument of ``fn`` is vmapped).
+
+    CPU fake devices (``--xla_force_host_platform_device_count``): with more than one sweep
+    member per device, a batched LAPACK kernel of each member (``eigh`` of the critic solve) can
+    deadlock: jaxlib's ``ParallelBatchMap`` schedules its pieces onto XLA's CPU intra-op pool and
+    blocks the calling pool thread until they are done, and the pool has max(cores, devices)
+    threads, so when every fake device is inside that kernel at once nothing runs the pieces.
+    One CPU device and GPUs are not affected; on fake devices keep one member per device.
+    """
+    s = sweep_sharding(mesh, axis)
+    jitted = jax.jit(jax.vmap(fn, spmd_axis_name=axis), out_shardings=s)
+    return on_mesh(jitted, mesh, sharding=s)

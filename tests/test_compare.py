@@ -216,6 +216,11 @@ def test_vmapped_seeds_equal_the_seed_by_seed_updates():
     update, evaluate, ts = compare.vmapped_seeds(tr, seeds)
     ts, m = update(ts)
     ts, m = update(ts)
+    # the seed axis is the mesh axis "seeds" of a 2-D mesh (1 × 1 on one device; 4 devices:
+    # tests/test_distributed.py)
+    assert update.mesh.axis_names == ("seeds", "batch")
+    assert update.mesh.shape["seeds"] == np.gcd(3, jax.device_count())
+    assert ts.theta.sharding.spec == jax.sharding.PartitionSpec("seeds")
     for i, seed in enumerate(seeds):
         s = tr.init_state().replace(key=jax.random.PRNGKey(seed))
         s, _ = tr.update(s)

@@ -34,6 +34,7 @@ def _fake_episode_cls():
     class FakeEpisode:
         """Stand-in for env.Episode with the same ``rollout`` signature and outputs."""
         horizon = 7
+        _fixed_dev = (np.zeros(12, np.float32), np.zeros(12, np.float32))
 
         def rollout(self, key, reward_fn, actor_apply=None, theta=None, sigma_fn=None,
                     mode="stochastic", gamma=1.0, record=False, deviation=None):
@@ -127,6 +128,105 @@ def _synthetic_stats(mesh, n=16, K=12):
     return f(keys, theta), ("all-reduce" in comp)
 
 
+def _replica_groups(hlo):
+    """Device groups of every all-reduce / all-gather / reduce-scatter of a compiled HLO text, as
+    sorted tuples of logical device ids (the mesh's flat order).  Reads the three printings of
+    XLA: explicit ``{{0,1},{2,3}}``, iota ``[2,2]<=[4]`` (optionally ``T(perm)``) and the mesh
+    form ``mesh['axis_0'=2,'axis_1'=2] {'axis_1'}`` (the named axes are the ones reduced)."""
+    import re
+    out = []
+    for line in hlo.splitlines():
+        if not re.search(r"\b(all-reduce|all-gather|reduce-scatter)(-start)?\(", line):
+            continue
+        if "replica_groups=" not in line:
+            raise AssertionError(f"collective without replica_groups: {line.strip()[:300]}")
+        g = line.split("replica_groups=", 1)[1]
+        m = re.match(r"mesh\[([^\]]*)\] \{([^}]*)\}", g)
+        if m:
+            sizes = [(a.strip().strip("'"), int(n)) for a, n in
+                     (x.split("=") for x in m.group(1).split(","))]
+            red = [a.strip().strip("'") for a in m.group(2).split(",") if a.strip()]
+            names = [a for a, _ in sizes]
+            ids = np.arange(int(np.prod([n for _, n in sizes]))).reshape([n for _, n in sizes])
+            keep = [i for i, a in enumerate(names) if a not in red]
+            perm = keep + [names.index(a) for a in red]
+            size = int(np.prod([sizes[names.index(a)][1] for a in red])) if red else 1
+            groups = ids.transpose(perm).reshape(-1, size)
+        elif (m := re.match(r"\[(\d+),(\d+)\]<=\[([\d,]+)\](T\(([\d,]+)\))?", g)):
+            dims = [int(x) for x in m.group(3).split(",")]
+            ids = np.arange(int(np.prod(dims))).reshape(dims)
+            if m.group(5):
+                ids = ids.transpose([int(x) for x in m.group(5).split(",")])
+            groups = ids.reshape(int(m.group(1)), int(m.group(2)))
+        elif (m := re.match(r"\{((\{[\d,]*\},?)*)\}", g)):
+            groups = [[int(x) for x in grp.split(",") if x]
+                      for grp in re.findall(r"\{([\d,]*)\}", m.group(1))]
+        else:
+            raise AssertionError(f"unread replica_groups: {g[:200]}")
+        out.append(sorted(tuple(sorted(int(x) for x in grp)) for grp in groups))
+    return out
+
+
+SWEEP_SEEDS = {"s2": [0, 5], "s4": [0, 3, 7, 9]}     # run: one seed per device on 4 devices
+SWEEP_COMPILE_ONLY = {"s3": [0, 3, 7]}                # 3 seeds per device on 4: compiled only
+
+
+def _sweep(tr):
+    """compare.vmapped_seeds (seeds as the mesh axis "seeds"), 2 updates; on one device also the
+    seed-by-seed reference (tr.update per seed).
+
+    Several seeds per *fake* CPU device are compiled but not run on 4 devices: their per-device
+    batched ``eigh`` (the critic solve of each seed) goes through jaxlib's LAPACK
+    ``ParallelBatchMap``, which schedules onto XLA's CPU intra-op pool and blocks its thread until
+    the pieces are done; the pool has max(cores, devices) threads, so when every fake device is
+    in that eigh at once no thread is left to run the pieces (seen here: 4 ``tf_XLAEigen``
+    threads all in ``BlockingCounter::Wait``).  One device (the real CPU case) and GPUs are not
+    affected."""
+    import jax
+    from jax.sharding import PartitionSpec as P
+
+    from enac_jax import compare
+    res = {}
+    one = jax.device_count() == 1
+    for name, seeds in {**SWEEP_SEEDS, **SWEEP_COMPILE_ONLY}.items():
+        update, evaluate, ts = compare.vmapped_seeds(tr, seeds)
+        mesh = update.mesh
+        res[f"{name}_mesh"] = [int(mesh.shape["seeds"]), int(mesh.shape["batch"])]
+        hlo = update.lower(ts).compile().as_text()
+        res[f"{name}_groups"] = json.dumps(_replica_groups(hlo))
+        leaves = jax.tree_util.tree_leaves(ts)
+        res[f"{name}_specs_ok"] = all(x.sharding.spec == P("seeds") and x.sharding.mesh == mesh
+                                      for x in leaves)
+        res[f"{name}_shard_rows"] = sorted({int(sh.data.shape[0])
+                                            for sh in ts.theta.addressable_shards})
+        if name in SWEEP_COMPILE_ONLY and not one:
+            continue
+        for u in range(2):
+            ts, m = update(ts)
+            res.update({f"{name}_theta{u}": np.asarray(ts.theta),
+                        f"{name}_A{u}": np.asarray(ts.stats.A),
+                        f"{name}_ret{u}": np.asarray(m["ret"]),
+                        f"{name}_key{u}": np.asarray(ts.key)})
+        leaves = jax.tree_util.tree_leaves(ts)       # the updated state keeps the sweep sharding
+        res[f"{name}_specs_ok"] &= all(x.sharding.spec == P("seeds") and x.sharding.mesh == mesh
+                                       for x in leaves)
+        st, fell = evaluate(ts.theta)
+        res[f"{name}_eval_ret"] = np.asarray(st.ret)
+        if one:                     # the seed-by-seed reference
+            for i, seed in enumerate(seeds):
+                s = tr.init_state().replace(key=jax.random.PRNGKey(seed))
+                for u in range(2):
+                    s, mi = tr.update(s)
+                    res[f"{name}_ref_theta{u}_{i}"] = np.asarray(s.theta)
+                    res[f"{name}_ref_A{u}_{i}"] = np.asarray(s.stats.A)
+                    res[f"{name}_ref_ret{u}_{i}"] = np.asarray(mi["ret"])
+                    res[f"{name}_ref_key{u}_{i}"] = np.asarray(s.key)
+                est, _, _ = tr.evaluate(s.theta, jax.random.PRNGKey(0), mode="mean", record=False,
+                                        n=1, deviation=tr.ep._fixed_dev)
+                res[f"{name}_ref_eval_ret_{i}"] = np.asarray(est.ret)
+    return res
+
+
 def worker_devices(out_path):
     """One process, jax.devices() = D CPU devices (D from XLA_FLAGS)."""
     import jax
@@ -139,6 +239,7 @@ def worker_devices(out_path):
     ts, res = _run_updates(tr)
     res["D"] = D
     res["update_all_reduce"] = "all-reduce" in tr.update.lower(ts).compile().as_text()
+    res.update(_sweep(tr))
     (A, b, n, sR), ar = _synthetic_stats(tr.mesh)
     res.update(synA=np.asarray(A), synb=np.asarray(b), synn=np.asarray(n), synR=np.asarray(sR),
                syn_all_reduce=ar)
@@ -263,6 +364,59 @@ def test_indivisible_training_batch_is_a_config_error(runs):
     assert str(runs["d1"]["indivisible"]) == "no error"
     msg = str(runs["d4"]["indivisible"])
     assert "enac.batch_size" in msg and "4 devices" in msg and "8" in msg, msg
+
+
+def test_seeds_mesh_axis_sweep_equals_seed_by_seed(runs):
+    """compare.vmapped_seeds on a 2-D mesh ("seeds", "batch"), batch 8: on 4 devices 2 seeds make a
+    (2 seeds × 2 batch) mesh and 4 seeds a (4 × 1) one, the stacked state (θ, optimizer state,
+    statistics, keys) sharded over "seeds" (one seed's rows per device), the ENAC statistics
+    all-reduced within each seed's batch devices only; 3 seeds share no factor with 4: (1 × 4), all
+    3 on every device, reduced over all 4.  θ, A, keys, returns and the σ = 0 evaluation after 2
+    updates = each seed run on its own on 1 device."""
+    r1, r4 = runs["d1"], runs["d4"]
+    for name in ("s2", "s3", "s4"):
+        assert list(r1[f"{name}_mesh"]) == [1, 1]
+        assert bool(r1[f"{name}_specs_ok"]) and bool(r4[f"{name}_specs_ok"])
+        assert json.loads(str(r1[f"{name}_groups"])) == []            # one device: no collective
+    assert list(r4["s2_mesh"]) == [2, 2] and list(r4["s4_mesh"]) == [4, 1]
+    assert list(r4["s3_mesh"]) == [1, 4]
+    assert list(r4["s2_shard_rows"]) == [1] and list(r4["s4_shard_rows"]) == [1]
+    assert list(r4["s3_shard_rows"]) == [3]
+    # per-seed reductions: every collective of the 2 × 2 update groups devices {0,1} / {2,3}
+    # (the batch devices of seed group 0 and 1), and there is at least one (ΦᵀΦ, ΦᵀR); on 4 × 1
+    # each seed is on one device: no collective at all; on 1 × 4 all four reduce together
+    groups = json.loads(str(r4["s2_groups"]))
+    assert groups and all(g == [[0, 1], [2, 3]] for g in groups), groups
+    assert json.loads(str(r4["s4_groups"])) == []
+    g3 = json.loads(str(r4["s3_groups"]))
+    assert g3 and all(g == [[0, 1, 2, 3]] for g in g3), g3
+    for name, seeds in {**SWEEP_SEEDS, **SWEEP_COMPILE_ONLY}.items():
+        for r in ((r1, r4) if name in SWEEP_SEEDS else (r1,)):
+            for u in range(2):
+                for i in range(len(seeds)):
+                    for k in ("theta", "A", "ret"):
+                        _close(r[f"{name}_{k}{u}"][i], r1[f"{name}_ref_{k}{u}_{i}"])
+                    np.testing.assert_array_equal(r[f"{name}_key{u}"][i],
+                                                  r1[f"{name}_ref_key{u}_{i}"])
+            for i in range(len(seeds)):
+                _close(r[f"{name}_eval_ret"][i], r1[f"{name}_ref_eval_ret_{i}"])
+        # the seeds learned different θ, and θ moved (the test can tell a seed from another)
+        th = r1[f"{name}_ref_theta1_0"], r1[f"{name}_ref_theta1_1"]
+        assert float(np.max(np.abs(th[0] - th[1]))) > 1e-3 and float(np.max(np.abs(th[0]))) > 1e-3
+
+
+def test_sweep_mesh_sizes():
+    import jax
+
+    from enac_jax import distributed
+    assert [distributed.sweep_axis_size(s, 8) for s in (1, 2, 3, 4, 6, 8, 12, 16)] == \
+        [1, 2, 1, 4, 2, 8, 4, 8]
+    assert distributed.sweep_axis_size(5, 1) == 1
+    m = distributed.make_sweep_mesh(3)
+    assert m.axis_names == ("seeds", "batch") and m.shape["seeds"] == 1
+    assert m.shape["batch"] == jax.device_count()
+    with pytest.raises(ValueError, match="does not cover"):
+        distributed.make_mesh(("seeds", "batch"), shape=(2, jax.device_count() + 1))
 
 
 def test_make_mesh_and_params_single_process():
