@@ -378,6 +378,7 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
     process calls and which writes once.
     """
     out = Path(out)
+    distributed.maybe_initialize()    # before is_main_process(), which starts the XLA backend
     main = distributed.is_main_process()
     if resume:
         if not (out / MARKER).exists():
