@@ -289,6 +289,93 @@ def worker_multiprocess(out_path):
     jax.distributed.shutdown()
 
 
+TRAIN_OVR = OVR + ["train.updates=2", "train.checkpoint_every=1"]
+_WRITE_EVENTS = {"os.rename": (0, 1), "os.remove": (0,), "os.mkdir": (0,), "os.rmdir": (0,),
+                 "shutil.rmtree": (0,), "os.truncate": (0,), "os.symlink": (1,), "os.link": (1,),
+                 "shutil.copyfile": (1,), "os.chmod": (0,), "os.utime": (0,)}
+
+
+def _watch_writes(root):
+    """Python audit hook: every file-system write of this process under ``root`` (opens for
+    writing, renames / replaces, removals, mkdir, ...) as [event, path relative to root].  What
+    C++ code writes (Orbax's TensorStore) is not seen; the test checks the checkpoints by layout."""
+    root = os.path.abspath(root)
+    seen = []
+    wflags = os.O_WRONLY | os.O_RDWR | os.O_CREAT | os.O_TRUNC | os.O_APPEND
+
+    def rec(event, path):
+        if isinstance(path, int) or path is None:
+            return
+        p = os.path.abspath(os.fsdecode(path))
+        if p == root or p.startswith(root + os.sep):
+            seen.append([event, os.path.relpath(p, root)])
+
+    def hook(event, args):
+        try:
+            if event == "open":
+                path, mode, flags = args
+                if (any(c in mode for c in "wax+") if isinstance(mode, str)
+                        else bool((flags or 0) & wflags)):
+                    rec(event, path)
+            elif event in _WRITE_EVENTS:
+                for i in _WRITE_EVENTS[event]:
+                    rec(event, args[i])
+        except Exception:       # an audit hook must not raise into the code it watches
+            pass
+
+    sys.addaudithook(hook)
+    return seen
+
+
+def _train_episode_cls():
+    """The stand-in episode with what train() needs besides the rollout: ``ref.dt``, the nominal
+    initial deviation and the recorded traces of the σ = 0 evaluation (traces_*.npz, figures)."""
+    import types
+
+    import jax.numpy as jnp
+    base = _fake_episode_cls()
+
+    class TrainFakeEpisode(base):
+        ref = types.SimpleNamespace(dt=0.004)
+
+        def __init__(self, cfg=None):
+            pass
+
+        def rollout(self, key, reward_fn, actor_apply=None, theta=None, sigma_fn=None,
+                    mode="stochastic", gamma=1.0, record=False, deviation=None):
+            psi, R, st, fell, traj = super().rollout(key, reward_fn, actor_apply, theta, sigma_fn,
+                                                     mode, gamma, record, deviation)
+            if record:
+                H = self.horizon
+                u = actor_apply(theta, traj["dzmp"][0])
+                j = jnp.tile(u, (H, 1))
+                traj.update(qerr_pos=j, qerr_comp=j, verr_comp=j, tau_comp=j,
+                            phase=jnp.zeros(H, jnp.int32), live=jnp.ones(H, bool),
+                            F=jnp.zeros((H, 2), jnp.float32))
+            return psi, R, st, fell, traj
+
+    return TrainFakeEpisode
+
+
+def worker_train(out_path):
+    """``train.train(cfg, $ENAC_DIST_RUN)`` as the CLI calls it (nothing initialised before; with
+    JAX_COORDINATOR_ADDRESS set it is one of the jax.distributed processes).  train() has no
+    argument for the episode: the physics is replaced by the stand-in through the ``Episode``
+    name that ``Trainer(cfg)`` calls (this process only).  Writes under the run folder are logged."""
+    run = Path(os.environ["ENAC_DIST_RUN"])
+    writes = _watch_writes(run)
+    from enac_jax import config, train
+    train.Episode = _train_episode_cls()
+    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", TRAIN_OVR)
+    train.train(cfg, run, progress=False)
+    import jax
+    res = {"process": jax.process_index(), "count": jax.process_count(),
+           "ndev": jax.device_count(), "writes": writes}
+    Path(out_path).write_text(json.dumps(res))
+    if jax.distributed.is_initialized():
+        jax.distributed.shutdown()
+
+
 # --------------------------------------------------------------------------- test side
 def _env(devices, **extra):
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
@@ -310,6 +397,7 @@ def _wait(p, timeout=240):
         log, _ = p.communicate()
         raise AssertionError(f"worker timed out:\n{log[-4000:]}")
     assert p.returncode == 0, log[-4000:]
+    return log
 
 
 def _load(path):
@@ -453,6 +541,107 @@ def test_two_process_jax_distributed_on_localhost(runs):
         _close(p0[k], r1[k])
 
 
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _files(root):
+    return sorted(str(p.relative_to(root)) for p in Path(root).rglob("*") if p.is_file())
+
+
+def _layout(files):
+    """File list with Orbax's content-hash file names (32 hex digits) made equal."""
+    import re
+    return sorted(re.sub(r"/[0-9a-f]{32}$", "/<hash>", f) for f in files)
+
+
+@pytest.fixture(scope="module")
+def train_runs(tmp_path_factory):
+    """train() of one tiny config (stand-in episode, batch 8, 2 updates, a checkpoint after each)
+    three times at once: two jax.distributed processes of 2 CPU devices each into one run folder,
+    and one process of 1 device into another."""
+    d = tmp_path_factory.mktemp("train")
+    port = _free_port()
+    procs = {f"p{i}": _spawn("train", d / f"p{i}.json",
+                             _env(2, ENAC_DIST_RUN=str(d / "run2"),
+                                  JAX_COORDINATOR_ADDRESS=f"127.0.0.1:{port}",
+                                  JAX_NUM_PROCESSES="2", JAX_PROCESS_ID=str(i)))
+             for i in range(2)}
+    procs["one"] = _spawn("train", d / "one.json", _env(1, ENAC_DIST_RUN=str(d / "run1")))
+    logs = {}
+    try:
+        for k, p in procs.items():
+            logs[k] = _wait(p)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    res = {k: json.loads((d / f"{k}.json").read_text()) for k in procs}
+    return res, logs, d / "run2", d / "run1"
+
+
+def test_train_in_two_jax_distributed_processes(train_runs):
+    """The whole train() in 2 processes × 2 devices: process 0 alone writes the run folder, the
+    metrics have one row per update, the checkpoints are written once and restore, and θ is the
+    1-process, 1-device run's θ (same total batch, same seed)."""
+    import jax
+
+    from enac_jax import config, train
+    res, logs, run2, run1 = train_runs
+    p0, p1 = res["p0"], res["p1"]
+    assert (p0["process"], p1["process"], p0["count"], p0["ndev"]) == (0, 1, 2, 4)
+    assert (res["one"]["process"], res["one"]["count"], res["one"]["ndev"]) == (0, 1, 1)
+
+    # only process 0 writes; process 1 makes sure the folder exists (out.mkdir(exist_ok=True))
+    # and writes nothing of its own, and prints nothing
+    assert [w for w in p1["writes"] if w != ["os.mkdir", "."]] == [], p1["writes"]
+    assert "done: 2 updates" in logs["p0"] and "done:" not in logs["p1"]
+    assert "ACTOR" not in logs["p1"]
+    written0 = {w[-1] for w in p0["writes"]}
+    files2, files1 = _files(run2), _files(run1)
+    # the layout of the 1-process run (Orbax's hashed data-file names aside): one OCDBT
+    # process_0 store per step, nothing that process 1 wrote (no ocdbt.process_1)
+    assert _layout(files2) == _layout(files1), (files2, files1)
+    top = [f for f in files2 if not f.startswith("checkpoints")]
+    for f in ("config.yaml", "enac_run.json", "metrics.jsonl", "traces_first.npz",
+              "traces_last.npz", "fig5_return.png"):
+        assert f in top
+    # every file outside checkpoints/ was written (opened for writing or renamed into place)
+    # by process 0's Python code
+    assert all(f in written0 for f in top), sorted(set(top) - written0)
+
+    # metrics: one row per update, and the same numbers as the 1-process run
+    rows2 = [json.loads(l) for l in (run2 / "metrics.jsonl").read_text().splitlines()]
+    rows1 = [json.loads(l) for l in (run1 / "metrics.jsonl").read_text().splitlines()]
+    assert [r["update"] for r in rows2] == [0, 1] and [r["episodes"] for r in rows2] == [8, 16]
+    for a, b in zip(rows2, rows1):
+        for k in ("ret", "zmp_rms_mm", "theta_norm", "w_norm"):
+            np.testing.assert_allclose(a[k], b[k], rtol=2e-5, atol=1e-6)
+        assert a["fell"] == b["fell"] and a["stepped"] == b["stepped"]
+
+    # checkpoints: one step folder per save (1 and 2) with its checksum, nothing per process
+    ck2 = sorted(p.name for p in (run2 / "checkpoints").iterdir())
+    assert ck2 == ["1", "1.sha256", "2", "2.sha256"], ck2
+    assert not [f for f in files2 if "process_1" in f or f.endswith(".tmp")]
+    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", TRAIN_OVR)
+    tr = train.Trainer(cfg, _train_episode_cls()())
+    tmpl = tr.init_state()
+    ts2, step2 = train.restore_state(run2, tmpl)         # checksum-verified
+    ts1, step1 = train.restore_state(run1, tmpl)
+    assert step2 == step1 == 2 and int(ts2.update) == 2
+    _close(np.asarray(ts2.theta), np.asarray(ts1.theta))
+    _close(np.asarray(ts2.stats.A), np.asarray(ts1.stats.A))
+    np.testing.assert_array_equal(np.asarray(ts2.key), np.asarray(ts1.key))
+    assert float(np.max(np.abs(np.asarray(ts2.theta) - np.asarray(tr.theta0)))) > 1e-3
+    # and it is the state two updates of Trainer.update give in this process
+    s = tmpl
+    for _ in range(2):
+        s, _ = tr.update(s)
+    _close(np.asarray(ts2.theta), np.asarray(jax.device_get(s.theta)))
+
+
 def worker_mjx(out_path):
     """Trainer.rollouts of the real MJX episode, batch 4 (opt-in: ENAC_DIST_MJX_TEST=1)."""
     import time
@@ -491,5 +680,5 @@ def test_mjx_rollouts_one_vs_four_devices(tmp_path):
 
 if __name__ == "__main__":
     sys.path.insert(0, str(ROOT))
-    {"devices": worker_devices, "multiprocess": worker_multiprocess,
+    {"devices": worker_devices, "multiprocess": worker_multiprocess, "train": worker_train,
      "mjx": worker_mjx}[sys.argv[1]](sys.argv[2])
