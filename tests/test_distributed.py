@@ -365,7 +365,8 @@ def worker_train(out_path):
     run = Path(os.environ["ENAC_DIST_RUN"])
     writes = _watch_writes(run)
     from enac_jax import config, train
-    train.Episode = _train_episode_cls()
+    if os.environ.get("ENAC_DIST_TRAIN_EPISODE", "fake") == "fake":    # "mjx": the real one
+        train.Episode = _train_episode_cls()
     cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", TRAIN_OVR)
     train.train(cfg, run, progress=False)
     import jax
@@ -557,23 +558,22 @@ def _layout(files):
     return sorted(re.sub(r"/[0-9a-f]{32}$", "/<hash>", f) for f in files)
 
 
-@pytest.fixture(scope="module")
-def train_runs(tmp_path_factory):
-    """train() of one tiny config (stand-in episode, batch 8, 2 updates, a checkpoint after each)
-    three times at once: two jax.distributed processes of 2 CPU devices each into one run folder,
-    and one process of 1 device into another."""
-    d = tmp_path_factory.mktemp("train")
+def _train_three(d, episode="fake", timeout=240):
+    """train() of one tiny config (batch 8, 2 updates, a checkpoint after each) three times at
+    once: two jax.distributed processes of 2 CPU devices each into one run folder, and one process
+    of 1 device into another."""
     port = _free_port()
+    ep = {"ENAC_DIST_TRAIN_EPISODE": episode}
     procs = {f"p{i}": _spawn("train", d / f"p{i}.json",
                              _env(2, ENAC_DIST_RUN=str(d / "run2"),
                                   JAX_COORDINATOR_ADDRESS=f"127.0.0.1:{port}",
-                                  JAX_NUM_PROCESSES="2", JAX_PROCESS_ID=str(i)))
+                                  JAX_NUM_PROCESSES="2", JAX_PROCESS_ID=str(i), **ep))
              for i in range(2)}
-    procs["one"] = _spawn("train", d / "one.json", _env(1, ENAC_DIST_RUN=str(d / "run1")))
+    procs["one"] = _spawn("train", d / "one.json", _env(1, ENAC_DIST_RUN=str(d / "run1"), **ep))
     logs = {}
     try:
         for k, p in procs.items():
-            logs[k] = _wait(p)
+            logs[k] = _wait(p, timeout=timeout)
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -582,12 +582,14 @@ def train_runs(tmp_path_factory):
     return res, logs, d / "run2", d / "run1"
 
 
-def test_train_in_two_jax_distributed_processes(train_runs):
-    """The whole train() in 2 processes × 2 devices: process 0 alone writes the run folder, the
-    metrics have one row per update, the checkpoints are written once and restore, and θ is the
-    1-process, 1-device run's θ (same total batch, same seed)."""
-    import jax
+@pytest.fixture(scope="module")
+def train_runs(tmp_path_factory):
+    return _train_three(tmp_path_factory.mktemp("train"))
 
+
+def _check_train_runs(train_runs, episode=None, rtol=2e-5, atol=1e-5):
+    """The 2-process run folder against the 1-process one (see the tests below); ``episode``
+    None: the stand-in one.  Returns (restored 2-process state, trainer, restored template)."""
     from enac_jax import config, train
     res, logs, run2, run1 = train_runs
     p0, p1 = res["p0"], res["p1"]
@@ -618,7 +620,7 @@ def test_train_in_two_jax_distributed_processes(train_runs):
     assert [r["update"] for r in rows2] == [0, 1] and [r["episodes"] for r in rows2] == [8, 16]
     for a, b in zip(rows2, rows1):
         for k in ("ret", "zmp_rms_mm", "theta_norm", "w_norm"):
-            np.testing.assert_allclose(a[k], b[k], rtol=2e-5, atol=1e-6)
+            np.testing.assert_allclose(a[k], b[k], rtol=rtol, atol=1e-6)
         assert a["fell"] == b["fell"] and a["stepped"] == b["stepped"]
 
     # checkpoints: one step folder per save (1 and 2) with its checksum, nothing per process
@@ -626,20 +628,48 @@ def test_train_in_two_jax_distributed_processes(train_runs):
     assert ck2 == ["1", "1.sha256", "2", "2.sha256"], ck2
     assert not [f for f in files2 if "process_1" in f or f.endswith(".tmp")]
     cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", TRAIN_OVR)
-    tr = train.Trainer(cfg, _train_episode_cls()())
+    tr = train.Trainer(cfg, _train_episode_cls()() if episode is None else episode)
     tmpl = tr.init_state()
     ts2, step2 = train.restore_state(run2, tmpl)         # checksum-verified
     ts1, step1 = train.restore_state(run1, tmpl)
     assert step2 == step1 == 2 and int(ts2.update) == 2
-    _close(np.asarray(ts2.theta), np.asarray(ts1.theta))
-    _close(np.asarray(ts2.stats.A), np.asarray(ts1.stats.A))
+    _close(np.asarray(ts2.theta), np.asarray(ts1.theta), rtol=rtol, atol=atol)
+    _close(np.asarray(ts2.stats.A), np.asarray(ts1.stats.A), rtol=rtol, atol=atol)
     np.testing.assert_array_equal(np.asarray(ts2.key), np.asarray(ts1.key))
     assert float(np.max(np.abs(np.asarray(ts2.theta) - np.asarray(tr.theta0)))) > 1e-3
-    # and it is the state two updates of Trainer.update give in this process
-    s = tmpl
+    return ts2, tr, tmpl
+
+
+def test_train_in_two_jax_distributed_processes(train_runs):
+    """The whole train() in 2 processes × 2 devices (stand-in episode): process 0 alone writes the
+    run folder, the metrics have one row per update, the checkpoints are written once and
+    restore, and θ is the 1-process, 1-device run's θ (same total batch, same seed) -- and the
+    state two Trainer.update calls give in this process."""
+    import jax
+    ts2, tr, s = _check_train_runs(train_runs)
     for _ in range(2):
         s, _ = tr.update(s)
     _close(np.asarray(ts2.theta), np.asarray(jax.device_get(s.theta)))
+
+
+def test_train_in_two_jax_distributed_processes_mjx(tmp_path):
+    """The same with the MJX episode (opt-in: ENAC_DIST_MJX_TEST=1; each of the three processes
+    compiles the MJX update and the σ = 0 trace program)."""
+    if os.environ.get("ENAC_DIST_MJX_TEST") != "1":
+        pytest.skip("3 processes × 2 MJX compiles on CPU; set ENAC_DIST_MJX_TEST=1")
+    import time
+    t0 = time.time()
+    runs = _train_three(tmp_path, "mjx", timeout=1200)
+    print(f"3 train() processes with MJX: {time.time() - t0:.0f} s")
+    # float32 contact dynamics: batch 2 per device vs 8 on one changes the rounding (see the
+    # MJX rollout test above)
+    _check_train_runs(runs, episode=_mjx_episode(), rtol=1e-3, atol=1e-3)
+
+
+def _mjx_episode():
+    from enac_jax import config
+    from enac_jax.env import Episode
+    return Episode(config.load(config.PACKAGE_ROOT / "configs/quick.yaml", TRAIN_OVR))
 
 
 def worker_mjx(out_path):
