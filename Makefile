@@ -11,12 +11,11 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e ".[test]"
 	touch $(STAMP)
 
-# two pytest workers, whole files per worker (module fixtures share one compiled program):
-# XLA's CPU compile of an MJX program uses one core, so a 2-core CI machine compiles two at once
-TEST_WORKERS ?= 2
-
+# one pytest process on purpose: modules reuse each other's compiled MJX programs through the
+# persistent cache (tests/conftest.py); two pytest-xdist workers compiled them twice, in parallel,
+# and took 1161 s against 946 s serial on the 2-core machine (2026-12-13)
 test: $(STAMP)
-	$(BIN)/python -m pytest tests -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
+	$(BIN)/python -m pytest tests $(PYTEST_ARGS)
 
 train: $(STAMP)
 	$(BIN)/enac-jax train --config configs/quick.yaml --out runs/quick --overwrite
