@@ -32,11 +32,15 @@ def test_estimated_model_and_hot_path(episode):
     with jax.enable_x64(True):
         mx = mjx.put_model(m)
         mxh = mjx.put_model(mh)
-        d = mjx.make_data(mx).replace(qpos=jnp.asarray(q), qvel=jnp.asarray(v))
-        d = mjx.fwd_velocity(mx, mjx.fwd_position(mx, d))
-        b, _ = controller.estimated_rne(mxh, d, jnp.asarray(a))
         rb = dynamics.RigidBodyModel.from_mujoco(mh)
-        ref = dynamics.inverse_dynamics(rb, jnp.asarray(q), jnp.asarray(v), jnp.asarray(a))
+
+        @jax.jit     # one compile instead of op-by-op dispatch of every MJX op (eager: ~60 s)
+        def both(q, v, a):
+            d = mjx.make_data(mx).replace(qpos=q, qvel=v)
+            d = mjx.fwd_velocity(mx, mjx.fwd_position(mx, d))
+            return controller.estimated_rne(mxh, d, a)[0], dynamics.inverse_dynamics(rb, q, v, a)
+        b, ref = both(jnp.asarray(q), jnp.asarray(v), jnp.asarray(a))
+        assert b.dtype == jnp.float64
         np.testing.assert_allclose(np.asarray(b), np.asarray(ref), rtol=1e-9, atol=1e-9)
     # and against MuJoCo C's mj_rne on the estimated model
     dc = mujoco.MjData(mh)
@@ -78,15 +82,20 @@ def test_stance_closed_form_equals_projector(episode):
     with jax.enable_x64(True):
         mx = mjx.put_model(m)
         mxh = mjx.put_model(episode.mj_model_hat)
-        d = mjx.make_data(mx).replace(qpos=jnp.asarray(q), qvel=jnp.asarray(v))
-        d = mjx.fwd_velocity(mx, mjx.fwd_position(mx, d))
         g = controller.Gains(kp=jnp.asarray(episode.gains.kp), kv=jnp.asarray(episode.gains.kv))
-        args = (sp, g, mx, mxh, d, jnp.asarray(episode.ref.q0[61]), jnp.asarray(episode.ref.dq0[61]),
-                jnp.asarray(episode.ref.ddq0[61]), jnp.asarray(np.eye(2)[k]))
-        fast = np.asarray(controller.computed_torque(*args, form="projected", stance=k))
-        slow = np.asarray(controller.computed_torque(*args, form="projected", ridge=1e-12))
-        a = controller.desired_acceleration(sp, g, d.qpos, d.qvel, *args[5:8])
-        b = np.asarray(controller.estimated_rne(mxh, d, a)[0])
+        ref = tuple(jnp.asarray(x[61]) for x in (episode.ref.q0, episode.ref.dq0, episode.ref.ddq0))
+
+        @jax.jit     # one compile instead of op-by-op dispatch of every MJX op
+        def three(q, v):
+            d = mjx.make_data(mx).replace(qpos=q, qvel=v)
+            d = mjx.fwd_velocity(mx, mjx.fwd_position(mx, d))
+            args = (sp, g, mx, mxh, d, *ref, jnp.asarray(np.eye(2)[k]))
+            fast = controller.computed_torque(*args, form="projected", stance=k)
+            slow = controller.computed_torque(*args, form="projected", ridge=1e-12)
+            a = controller.desired_acceleration(sp, g, d.qpos, d.qvel, *ref)
+            return fast, slow, controller.estimated_rne(mxh, d, a)[0]
+        fast, slow, b = (np.asarray(x) for x in three(jnp.asarray(q), jnp.asarray(v)))
+        assert b.dtype == np.float64
     dc = mujoco.MjData(m)
     dc.qpos[:], dc.qvel[:] = q, v
     mujoco.mj_forward(m, dc)
