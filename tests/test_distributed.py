@@ -8,6 +8,10 @@ stats and falls from the key and θ, a data-dependent while loop like MJX's solv
 the real ``Trainer.rollouts`` / ``Trainer.update`` (ENAC update, ΦᵀΦ and ΦᵀR over the sharded
 batch in the same jit).  The MJX episode itself costs ~60–100 s of compile per device count on a
 2-core CPU; its 1-vs-4-device check runs with ``ENAC_DIST_MJX_TEST=1``.
+
+Also here: seeds as a mesh axis (``compare.vmapped_seeds`` on the 2-D mesh ("seeds", "batch")
+against the seed-by-seed run) and the whole ``train.train`` in two jax.distributed processes
+against one process (run folder written by process 0 only, checkpoints once, same θ).
 """
 import json
 import os
@@ -553,9 +557,10 @@ def _files(root):
 
 
 def _layout(files):
-    """File list with Orbax's content-hash file names (32 hex digits) made equal."""
+    """The set of files with Orbax's content-hash data files (32 hex digits; how many there are
+    depends on its write chunking) counted as one."""
     import re
-    return sorted(re.sub(r"/[0-9a-f]{32}$", "/<hash>", f) for f in files)
+    return sorted({re.sub(r"/[0-9a-f]{32}$", "/<hash>", f) for f in files})
 
 
 def _train_three(d, episode="fake", timeout=240):
@@ -654,7 +659,12 @@ def test_train_in_two_jax_distributed_processes(train_runs):
 
 def test_train_in_two_jax_distributed_processes_mjx(tmp_path):
     """The same with the MJX episode (opt-in: ENAC_DIST_MJX_TEST=1; each of the three processes
-    compiles the MJX update and the σ = 0 trace program)."""
+    compiles the MJX update and the σ = 0 trace program).
+
+    Fails today in process 1, in ``Episode(cfg)``: ``mjx.put_model`` / ``mjx.make_data`` (env.py,
+    robot.py) default to ``jax.devices()[0]``, which in a jax.distributed run is process 0's
+    device ("Number of addressable output shards must match ...: 0 vs. 1"); process 0 then times
+    out in the first collective.  Passing ``device=jax.local_devices()[0]`` there fixes it."""
     if os.environ.get("ENAC_DIST_MJX_TEST") != "1":
         pytest.skip("3 processes × 2 MJX compiles on CPU; set ENAC_DIST_MJX_TEST=1")
     import time
