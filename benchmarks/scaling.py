@@ -2,7 +2,7 @@
 """Scaling of the sharded ENAC update over devices: correctness on CPU fake devices, and an
 estimate of the efficiency on N GPUs.
 
-    python benchmarks/scaling.py [--devices 1,2,4] [--batch 8] [--updates 3]
+    python benchmarks/scaling.py [--devices 1,2,4] [--batch 8] [--updates 3] [--seeds S]
         [--episode synthetic|mjx] [--platform cpu|gpu] [--config FILE] [--set k=v ...]
         [--t1 SECONDS] [--t-serial SECONDS] [--gpus 2,4,8,16,32]
         [--bw-gbs 300] [--latency-us 10] [--rates B:STEPS_PER_S,...] [--out FILE.json]
@@ -18,6 +18,12 @@ estimate of the efficiency on N GPUs.
    (one MJX compile of 60–100 s per D on a 2-core CPU).  Fake CPU devices share the same cores,
    so their timings say nothing about speed.  On a GPU host, ``--platform gpu --episode mjx
    --devices 1,2,4,8 --batch 4096`` gives the real scaling (CUDA_VISIBLE_DEVICES = the first D).
+   ``--seeds S`` also runs ``compare.vmapped_seeds`` (S seeds of the config as one program on
+   the 2-D mesh ``("seeds", "batch")``, seeds axis gcd(D, S)) for ``--updates`` updates and
+   compares each seed's θ with D = 1 (there: = the seed-by-seed run, tests/test_compare.py).  On
+   CPU fake devices a D > 1 sweep with more than one seed per device is skipped: jaxlib's batched
+   LAPACK eigh deadlocks XLA's CPU intra-op pool when every fake device runs it at once
+   (``distributed.sweep_map``).
 2. **Estimate on N GPUs** from a measured one-device time per update T1 (``--t1``; default the
    D = 1 run's own median time per update, which is only meaningful on the target device with
    ``--episode mjx``) and the size of what is reduced per update: the statistics
@@ -65,6 +71,7 @@ def _synthetic_episode():
     class SyntheticEpisode:
         """The rollout signature of env.Episode; ψ, R from the key and θ (no physics)."""
         horizon = 1
+        _fixed_dev = None          # the σ = 0 evaluation of compare.vmapped_seeds: no deviation
 
         def rollout(self, key, reward_fn, actor_apply=None, theta=None, sigma_fn=None,
                     mode="stochastic", gamma=1.0, record=False, deviation=None):
@@ -137,12 +144,40 @@ def child(args):
         rows.append({"A": np.asarray(ts.stats.A).tolist(), "b": np.asarray(ts.stats.b).tolist(),
                      "w": np.asarray(ts.w_ref).tolist(), "theta": np.asarray(ts.theta).tolist(),
                      "n": float(ts.stats.n), "ret": float(m["ret"])})
-    out = {"devices": jax.device_count(), "platform": jax.default_backend(),
+    sweep = _sweep(tr, args) if args.seeds else None
+    out = {"devices": jax.device_count(), "platform": jax.default_backend(), "sweep": sweep,
            "device": str(jax.devices()[0]), "K": tr.K, "batch": tr.batch, "init_s": t_init,
            "first_update_s": t_compile, "update_s": statistics.median(times) if times else None,
            "serial_s": _serial_time(tr.K, tr.batch, cfg) if jax.device_count() == 1 else None,
            "rows": rows}
     Path(args.child_out).write_text(json.dumps(out))
+
+
+def _sweep(tr, args):
+    """compare.vmapped_seeds with seeds 0..S-1: mesh, per-update θ of every seed, timings; None
+    where it would deadlock (several seeds per CPU fake device, see the module docstring)."""
+    import jax
+    import numpy as np
+
+    from enac_jax import compare, distributed
+    D = jax.device_count()
+    g = distributed.sweep_axis_size(args.seeds, D)
+    if jax.default_backend() == "cpu" and D > 1 and args.seeds // g > 1:
+        return {"skipped": f"{args.seeds // g} seeds per CPU fake device"}
+    update, _, ts = compare.vmapped_seeds(tr, range(args.seeds))
+    rows, times, first = [], [], None
+    for u in range(args.updates + 1):
+        t0 = time.perf_counter()
+        ts, _ = update(ts)
+        jax.block_until_ready(ts.theta)
+        dt = time.perf_counter() - t0
+        first = dt if u == 0 else first
+        if u >= 2 or (u >= 1 and args.updates < 2):
+            times.append(dt)
+        rows.append(np.asarray(ts.theta).tolist())
+    return {"mesh": [int(update.mesh.shape["seeds"]), int(update.mesh.shape["batch"])],
+            "spec": str(ts.theta.sharding.spec), "theta": rows, "first_update_s": first,
+            "update_s": statistics.median(times) if times else None}
 
 
 # --------------------------------------------------------------------------- parent side
@@ -210,6 +245,8 @@ def main(argv=None):
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--updates", type=int, default=3)
     p.add_argument("--episode", choices=["synthetic", "mjx"], default="synthetic")
+    p.add_argument("--seeds", type=int, default=0,
+                   help="also run S seeds as one program on the (seeds, batch) mesh")
     p.add_argument("--config", default="configs/quick.yaml")
     p.add_argument("--platform", choices=["cpu", "gpu"], default="cpu",
                    help="cpu: D fake host devices; gpu: the first D GPUs (real timings)")
@@ -267,6 +304,7 @@ def main(argv=None):
             out = Path(tmp) / f"d{d}.json"
             cmd = [sys.executable, __file__, "--child-out", str(out), "--batch", str(args.batch),
                    "--updates", str(args.updates), "--episode", args.episode,
+                   "--seeds", str(args.seeds),
                    "--config", args.config] + sum((["--set", s] for s in args.set), [])
             t0 = time.perf_counter()
             r = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True)
@@ -295,6 +333,26 @@ def main(argv=None):
                         "update_s": r["update_s"], "wall_s": r["wall_s"]})
         print(f"| {d} | {diff['A']:.1e} | {diff['b']:.1e} | {diff['w']:.1e} | {diff['theta']:.1e} | "
               f"{r['first_update_s']:.1f} | {r['update_s'] or float('nan'):.3f} | {r['wall_s']:.0f} |")
+    if args.seeds:
+        print(f"\n# seeds as a mesh axis: {args.seeds} seeds (compare.vmapped_seeds), batch "
+              f"{args.batch} each, {args.updates + 1} updates; θ of every seed against D = 1")
+        print("| devices | mesh seeds × batch | θ sharding | max |Δθ| | first update [s] | "
+              "update [s] |")
+        print("|---:|---:|---|---:|---:|---:|")
+        base = ref["sweep"]
+        for d in devs:
+            sw = res[d]["sweep"]
+            if "skipped" in sw:
+                print(f"| {d} | skipped: {sw['skipped']} | | | | |")
+                continue
+            dth = float(np.max(np.abs(np.array(sw["theta"]) - np.array(base["theta"]))))
+            print(f"| {d} | {sw['mesh'][0]} × {sw['mesh'][1]} | {sw['spec']} | {dth:.1e} | "
+                  f"{sw['first_update_s']:.1f} | {sw['update_s'] or float('nan'):.3f} |")
+            for row in summary:
+                if row["devices"] == d:
+                    row["sweep"] = {"mesh": sw["mesh"], "theta": dth,
+                                    "first_update_s": sw["first_update_s"],
+                                    "update_s": sw["update_s"]}
     t1 = args.t1 if args.t1 is not None else ref["update_s"]
     t_serial = args.t_serial if args.t_serial is not None else ref["serial_s"]
     t_serial = min(t_serial, t1)
