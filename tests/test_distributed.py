@@ -192,7 +192,7 @@ def _sweep(tr):
     from enac_jax import compare
     res = {}
     one = jax.device_count() == 1
-    for name, seeds in {**SWEEP_SEEDS, **SWEEP_COMPILE_ONLY}.items():
+    for name, seeds in {**SWEEP_SEEDS, **({} if one else SWEEP_COMPILE_ONLY)}.items():
         update, evaluate, ts = compare.vmapped_seeds(tr, seeds)
         mesh = update.mesh
         res[f"{name}_mesh"] = [int(mesh.shape["seeds"]), int(mesh.shape["batch"])]
@@ -203,7 +203,7 @@ def _sweep(tr):
                                       for x in leaves)
         res[f"{name}_shard_rows"] = sorted({int(sh.data.shape[0])
                                             for sh in ts.theta.addressable_shards})
-        if name in SWEEP_COMPILE_ONLY and not one:
+        if name in SWEEP_COMPILE_ONLY:
             continue
         for u in range(2):
             ts, m = update(ts)
@@ -214,8 +214,9 @@ def _sweep(tr):
         leaves = jax.tree_util.tree_leaves(ts)       # the updated state keeps the sweep sharding
         res[f"{name}_specs_ok"] &= all(x.sharding.spec == P("seeds") and x.sharding.mesh == mesh
                                        for x in leaves)
-        st, fell = evaluate(ts.theta)
-        res[f"{name}_eval_ret"] = np.asarray(st.ret)
+        if name == "s2":            # the σ = 0 evaluation sweep (one more compile: once)
+            st, fell = evaluate(ts.theta)
+            res[f"{name}_eval_ret"] = np.asarray(st.ret)
         if one:                     # the seed-by-seed reference
             for i, seed in enumerate(seeds):
                 s = tr.init_state().replace(key=jax.random.PRNGKey(seed))
@@ -225,9 +226,10 @@ def _sweep(tr):
                     res[f"{name}_ref_A{u}_{i}"] = np.asarray(s.stats.A)
                     res[f"{name}_ref_ret{u}_{i}"] = np.asarray(mi["ret"])
                     res[f"{name}_ref_key{u}_{i}"] = np.asarray(s.key)
-                est, _, _ = tr.evaluate(s.theta, jax.random.PRNGKey(0), mode="mean", record=False,
-                                        n=1, deviation=tr.ep._fixed_dev)
-                res[f"{name}_ref_eval_ret_{i}"] = np.asarray(est.ret)
+                if name == "s2":
+                    est, _, _ = tr.evaluate(s.theta, jax.random.PRNGKey(0), mode="mean",
+                                            record=False, n=1, deviation=tr.ep._fixed_dev)
+                    res[f"{name}_ref_eval_ret_{i}"] = np.asarray(est.ret)
     return res
 
 
@@ -464,13 +466,15 @@ def test_seeds_mesh_axis_sweep_equals_seed_by_seed(runs):
     (2 seeds × 2 batch) mesh and 4 seeds a (4 × 1) one, the stacked state (θ, optimizer state,
     statistics, keys) sharded over "seeds" (one seed's rows per device), the ENAC statistics
     all-reduced within each seed's batch devices only; 3 seeds share no factor with 4: (1 × 4), all
-    3 on every device, reduced over all 4.  θ, A, keys, returns and the σ = 0 evaluation after 2
-    updates = each seed run on its own on 1 device."""
+    3 on every device, reduced over all 4 (compiled, not run: see _sweep).  θ, A, keys, returns
+    (and for 2 seeds the σ = 0 evaluation) after 2 updates = each seed run on its own on 1 device
+    (on 1 device 3 seeds: tests/test_compare.py)."""
     r1, r4 = runs["d1"], runs["d4"]
-    for name in ("s2", "s3", "s4"):
+    for name in ("s2", "s4"):
         assert list(r1[f"{name}_mesh"]) == [1, 1]
         assert bool(r1[f"{name}_specs_ok"]) and bool(r4[f"{name}_specs_ok"])
         assert json.loads(str(r1[f"{name}_groups"])) == []            # one device: no collective
+    assert bool(r4["s3_specs_ok"])
     assert list(r4["s2_mesh"]) == [2, 2] and list(r4["s4_mesh"]) == [4, 1]
     assert list(r4["s3_mesh"]) == [1, 4]
     assert list(r4["s2_shard_rows"]) == [1] and list(r4["s4_shard_rows"]) == [1]
@@ -483,15 +487,15 @@ def test_seeds_mesh_axis_sweep_equals_seed_by_seed(runs):
     assert json.loads(str(r4["s4_groups"])) == []
     g3 = json.loads(str(r4["s3_groups"]))
     assert g3 and all(g == [[0, 1, 2, 3]] for g in g3), g3
-    for name, seeds in {**SWEEP_SEEDS, **SWEEP_COMPILE_ONLY}.items():
-        for r in ((r1, r4) if name in SWEEP_SEEDS else (r1,)):
+    for name, seeds in SWEEP_SEEDS.items():
+        for r in (r1, r4):
             for u in range(2):
                 for i in range(len(seeds)):
                     for k in ("theta", "A", "ret"):
                         _close(r[f"{name}_{k}{u}"][i], r1[f"{name}_ref_{k}{u}_{i}"])
                     np.testing.assert_array_equal(r[f"{name}_key{u}"][i],
                                                   r1[f"{name}_ref_key{u}_{i}"])
-            for i in range(len(seeds)):
+            for i in range(len(seeds) if name == "s2" else 0):
                 _close(r[f"{name}_eval_ret"][i], r1[f"{name}_ref_eval_ret_{i}"])
         # the seeds learned different θ, and θ moved (the test can tell a seed from another)
         th = r1[f"{name}_ref_theta1_0"], r1[f"{name}_ref_theta1_1"]
