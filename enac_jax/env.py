@@ -80,8 +80,11 @@ class Episode:
         me = cfg.model_error
         self.mj_model_hat = ctl.estimated_model(
             m, me.mass_rel, me.com_rel, me.inertia_rel, seed=me.seed if me.random else None)
-        self.mx = mjx.put_model(m)
-        self.mx_hat = mjx.put_model(self.mj_model_hat)
+        # in a multi-process run jax.devices()[0] (MJX's default) belongs to process 0: put the
+        # model on this process's own device (one process: None, MJX's default, unchanged)
+        dev = jax.local_devices()[0] if jax.process_count() > 1 else None
+        self.mx = mjx.put_model(m, device=dev)
+        self.mx_hat = mjx.put_model(self.mj_model_hat, device=dev)
         self.spec = spec.with_contacts(self.mx, m)
         self.ref = reference if reference is not None else build_reference(m, spec, cfg.gait)
         self.gains = ctl.make_gains(self.spec, cfg.controller.gains)
@@ -128,7 +131,7 @@ class Episode:
         self._weight = float(self.spec.mass * 9.81)
         self._lim = jnp.asarray(np.where(np.isfinite(sp.torque_limit), sp.torque_limit, 1e9)
                                 * cfg.controller.torque_limit_scale, f32)
-        self._d0 = mjx.make_data(self.mx)
+        self._d0 = mjx.make_data(self.mx, device=dev)
         # optional push on the trunk (config push.*): a constant world-frame force on the base
         # body's centre of mass while s.k·control_dt ∈ [start, start + duration); None (default):
         # step() is traced exactly as without the feature
