@@ -20,7 +20,10 @@ def _summary(tr, theta, mode, deviations):
     sts, fells = [], []
     key = jax.random.PRNGKey(0)
     for dev in deviations:
-        st, fell, _ = tr.evaluate(theta, key, mode=mode, record=False, n=1, deviation=dev)
+        # record=True although the records are dropped: the same compiled programs as train()'s
+        # final traces (mean) and ctc_summary (ctc), so `eval` after `train` loads them from the
+        # persistent cache instead of compiling two more (the records cost ~100 floats a step)
+        st, fell, _ = tr.evaluate(theta, key, mode=mode, record=True, n=1, deviation=dev)
         sts.append(jax.device_get(st))
         fells.append(np.asarray(fell))
     st = jax.tree_util.tree_map(lambda *x: np.concatenate(x), *sts)
