@@ -63,8 +63,8 @@ ENV_PROCESS_ID = "JAX_PROCESS_ID"
 __all__ = ["BATCH", "SEEDS", "distributed_params", "maybe_initialize", "is_main_process",
            "make_mesh", "batch_sharding", "replicated_sharding", "shard_batch", "replicate",
            "constrain_batch", "constrain_replicated", "check_batch", "padded_size", "batch_map",
-           "on_mesh", "n_devices", "sweep_axis_size", "make_sweep_mesh", "sweep_sharding",
-           "shard_sweep", "sweep_map"]
+           "on_mesh", "n_devices", "model_device", "sweep_axis_size", "make_sweep_mesh",
+           "sweep_sharding", "shard_sweep", "sweep_map"]
 
 
 # --------------------------------------------------------------------------- multi-host
@@ -132,6 +132,13 @@ def is_main_process() -> bool:
 
 
 # --------------------------------------------------------------------------- mesh and shardings
+def model_device():
+    """Where to put the MJX model and data (``mjx.put_model`` / ``make_data``'s ``device``): in a
+    multi-process run this process's first device (MJX's default, ``jax.devices()[0]``, belongs
+    to process 0); one process: None, MJX's default, unchanged."""
+    return jax.local_devices()[0] if jax.process_count() > 1 else None
+
+
 def make_mesh(axis_names: Sequence[str] = (BATCH,), devices=None,
               shape: Sequence[int] | None = None) -> Mesh:
     """A mesh of all devices (``jax.devices()``: every process's).

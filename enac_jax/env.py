@@ -28,7 +28,7 @@ from flax import struct
 from mujoco import mjx
 
 from . import controller as ctl
-from . import zmp
+from . import distributed, zmp
 from .config import Config, ConfigError, resolve_path
 from .gait import build_reference
 from .robot import robot_spec, load_model
@@ -80,9 +80,7 @@ class Episode:
         me = cfg.model_error
         self.mj_model_hat = ctl.estimated_model(
             m, me.mass_rel, me.com_rel, me.inertia_rel, seed=me.seed if me.random else None)
-        # in a multi-process run jax.devices()[0] (MJX's default) belongs to process 0: put the
-        # model on this process's own device (one process: None, MJX's default, unchanged)
-        dev = jax.local_devices()[0] if jax.process_count() > 1 else None
+        dev = distributed.model_device()     # this process's own device in a multi-process run
         self.mx = mjx.put_model(m, device=dev)
         self.mx_hat = mjx.put_model(self.mj_model_hat, device=dev)
         self.spec = spec.with_contacts(self.mx, m)

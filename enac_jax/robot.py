@@ -51,10 +51,10 @@ class RobotSpec:
 
         Only the eight sole spheres may collide, so MJX must allocate exactly eight contacts.
         """
-        import jax
         from mujoco import mjx
-        dev = jax.local_devices()[0] if jax.process_count() > 1 else None   # see Episode.__init__
-        c = mjx.make_data(mx, device=dev)._impl.contact
+
+        from .distributed import model_device
+        c = mjx.make_data(mx, device=model_device())._impl.contact
         efc = np.asarray(c.efc_address)
         dims = np.asarray(c.dim)
         if len(efc) != 8:

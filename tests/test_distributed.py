@@ -412,14 +412,18 @@ def _load(path):
         return {k: z[k] for k in z.files}
 
 
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """All four worker processes at once (1 device, 4 devices, two jax.distributed processes of
     2 devices each): on 2 cores they share the CPU better than one after the other."""
     d = tmp_path_factory.mktemp("dist")
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = _free_port()
     procs = {f"d{D}": _spawn("devices", d / f"d{D}.npz", _env(D)) for D in (1, 4)}
     for i in range(2):
         procs[f"p{i}"] = _spawn("multiprocess", d / f"p{i}.npz",
@@ -548,12 +552,6 @@ def test_two_process_jax_distributed_on_localhost(runs):
     # the synthetic batch of the one-device run used n=16 keys on a 1-device mesh
     for k in ("synA", "synb", "synn", "synR"):
         _close(p0[k], r1[k])
-
-
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _files(root):
