@@ -65,12 +65,9 @@ def _write(path, data):
 def main(argv=None) -> int:
     a = parse_args(argv)
     # the CLI's settings (GPU autotune flag), with the compile cache only where asked for
-    os.environ["ENAC_JAX_CACHE_DIR"] = a.cache or ""
     from enac_jax.runtime import configure
-    configure()
+    configure(cache=a.cache or False)
     import jax
-    if not a.cache:
-        jax.config.update("jax_enable_compilation_cache", False)
     import numpy as np
 
     from enac_jax.config import ConfigError, load

@@ -105,9 +105,8 @@ def summarize_trace(trace_dir: Path, steps: int, top: int = 12) -> dict:
 
 def main(argv=None) -> int:
     a = parse_args(argv)
-    os.environ["ENAC_JAX_CACHE_DIR"] = ""
     from enac_jax.runtime import configure
-    configure()
+    configure(cache=False)
     import jax
     import throughput as tp
     from enac_jax.config import ConfigError

@@ -600,15 +600,23 @@ def write_json(path: Path, data: dict) -> None:
 
 # --------------------------------------------------------------------------- main
 def main(argv=None) -> int:
+    """The benchmark with the CLI's settings (GPU autotune flag) and no persistent compile cache
+    (also under `enac-jax bench`, after the CLI's own call): compile times are cold. The cache
+    setting is restored on return, so an in-process caller (the test suite) keeps its cache."""
+    import jax
+    from enac_jax.runtime import configure
+    was = jax.config.jax_enable_compilation_cache
+    configure(cache=False)
+    try:
+        return _main(argv)
+    finally:
+        jax.config.update("jax_enable_compilation_cache", was)
+
+
+def _main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["--"]:           # `enac-jax bench -- ARGS` passes the separator through
         argv = argv[1:]
-    # the CLI's settings (GPU autotune flag); no persistent cache: compile times are cold
-    os.environ["ENAC_JAX_CACHE_DIR"] = ""
-    from enac_jax.runtime import configure
-    configure()
-    import jax
-    jax.config.update("jax_enable_compilation_cache", False)   # also under `enac-jax bench`
     try:
         a = parse_args(argv)
         from enac_jax.config import ConfigError

@@ -34,8 +34,13 @@ def _gpu_plugin() -> bool:
                ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin", "jax_rocm7_plugin"))
 
 
-def configure() -> dict:
+def configure(cache: str | os.PathLike | bool | None = None) -> dict:
     """Apply the settings above; returns what was set (for logs and tests).
+
+    cache: None (the CLI), the default directory above; a directory (``benchmarks/learning.py
+    --cache``), that one; False (the benchmarks' cold compile times), no persistent cache at all,
+    not even one configured earlier in this process (``enac-jax bench`` runs after the CLI's
+    own call).
 
     The autotune flag is added only where a GPU plugin is installed: XLA_FLAGS are part of the
     persistent cache's key, so a CPU-only process keeps the same key as one that never called this
@@ -46,14 +51,20 @@ def configure() -> dict:
         os.environ["XLA_FLAGS"] = (flags + " --xla_gpu_autotune_level=0").strip()
         done["XLA_FLAGS"] = os.environ["XLA_FLAGS"]
     import jax
-    if not jax.config.jax_compilation_cache_dir:   # the user's (or a test session's) cache wins
-        d = cache_dir()
-        if d is not None:
-            try:
-                d.mkdir(parents=True, exist_ok=True)
-            except OSError:
-                return done          # read-only home: run without the cache
-            jax.config.update("jax_compilation_cache_dir", str(d))
-            jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-            done["cache_dir"] = str(d)
+    if cache is False:
+        jax.config.update("jax_enable_compilation_cache", False)
+        done["cache_dir"] = None
+        return done
+    if cache is None and jax.config.jax_compilation_cache_dir:   # the user's (or tests') wins
+        return done
+    d = cache_dir() if cache is None else Path(cache).expanduser()
+    if d is None:
+        return done
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return done                  # read-only home: run without the cache
+    jax.config.update("jax_compilation_cache_dir", str(d))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    done["cache_dir"] = str(d)
     return done

@@ -53,6 +53,9 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         tp.main(["--no-such-flag"])
     assert e.value.code == 2
+    # main turns the persistent compile cache off for itself only: the suite keeps its cache
+    import jax
+    assert jax.config.jax_enable_compilation_cache
 
 
 def test_ratios_and_table():

@@ -52,3 +52,21 @@ def test_cache_off_and_xdg_default(tmp_path):
     assert _probe(ENAC_JAX_CACHE_DIR="")["cache"] in (None, "")
     r = _probe(XDG_CACHE_HOME=str(tmp_path))
     assert r["cache"] == str(tmp_path / "enac-jax" / "xla")
+
+
+def test_cache_argument(tmp_path):
+    """configure(cache=DIR) uses DIR even over a configured one; cache=False turns the cache off."""
+    code = ("import json, sys, jax; from enac_jax import runtime; "
+            "jax.config.update('jax_compilation_cache_dir', sys.argv[2]); "
+            "arg = False if sys.argv[1] == 'off' else sys.argv[1]; runtime.configure(cache=arg); "
+            "print(json.dumps([jax.config.jax_compilation_cache_dir, "
+            "jax.config.jax_enable_compilation_cache]))")
+    e = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "ENAC_JAX_CACHE_DIR")}
+
+    def run(arg):
+        out = subprocess.run([sys.executable, "-c", code, arg, str(tmp_path / "before")], env=e,
+                             cwd=ROOT, capture_output=True, text=True, check=True).stdout
+        return json.loads(out.strip().splitlines()[-1])
+    assert run(str(tmp_path / "mine")) == [str(tmp_path / "mine"), True]
+    assert (tmp_path / "mine").is_dir()
+    assert run("off")[1] is False
