@@ -64,7 +64,7 @@ def _write(path, data):
 
 def main(argv=None) -> int:
     a = parse_args(argv)
-    # the CLI's settings (GPU autotune flag), with the compile cache only where asked for
+    # the compile cache only where asked for (cold compile times by default)
     from enac_jax.runtime import configure
     configure(cache=a.cache or False)
     import jax

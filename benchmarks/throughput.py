@@ -600,7 +600,7 @@ def write_json(path: Path, data: dict) -> None:
 
 # --------------------------------------------------------------------------- main
 def main(argv=None) -> int:
-    """The benchmark with the CLI's settings (GPU autotune flag) and no persistent compile cache
+    """The benchmark with no persistent compile cache
     (also under `enac-jax bench`, after the CLI's own call): compile times are cold. The cache
     setting is restored on return, so an in-process caller (the test suite) keeps its cache."""
     import jax

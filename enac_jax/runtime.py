@@ -6,10 +6,12 @@
   ``$XDG_CACHE_HOME/enac-jax/xla``, else ``~/.cache/enac-jax/xla``; ``ENAC_JAX_CACHE_DIR=""``
   turns it off. A cache directory already configured (``JAX_COMPILATION_CACHE_DIR``, or
   ``jax.config`` in the calling process) wins.
-* ``--xla_gpu_autotune_level=0`` added to ``XLA_FLAGS`` unless the user's flags already name an
-  autotune level: GEMM autotuning is a third of the GPU compile of the update program (77 → 54 s)
-  and the MJX step's matrices are too small for the choice of kernel to matter (RESULTS §5d).
-  Not added where no GPU plugin is installed.
+
+XLA_FLAGS are left as the user set them. Session 3 added ``--xla_gpu_autotune_level=0`` on GPUs for
+a shorter compile; measured like for like on one H200 (RESULTS §5e) it makes the MJX step ~20 %
+slower (full step 2.72 → 2.25 M env-steps/s at batch 16384) and saves only ~4 s of the update's
+cold compile (44.5 → 40.8 s to the learning target), so it is no longer the default. Set it
+yourself for short, cold runs.
 
 The library itself (``import enac_jax``) changes no global setting; only the CLI calls this.
 """
@@ -27,29 +29,14 @@ def cache_dir() -> Path | None:
     return Path(base) / "enac-jax" / "xla"
 
 
-def _gpu_plugin() -> bool:
-    """A CUDA or ROCm plugin of jaxlib is installed (without starting the backend)."""
-    import importlib.util
-    return any(importlib.util.find_spec(n) is not None for n in
-               ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin", "jax_rocm7_plugin"))
-
-
 def configure(cache: str | os.PathLike | bool | None = None) -> dict:
     """Apply the settings above; returns what was set (for logs and tests).
 
     cache: None (the CLI), the default directory above; a directory (``benchmarks/learning.py
     --cache``), that one; False (the benchmarks' cold compile times), no persistent cache at all,
     not even one configured earlier in this process (``enac-jax bench`` runs after the CLI's
-    own call).
-
-    The autotune flag is added only where a GPU plugin is installed: XLA_FLAGS are part of the
-    persistent cache's key, so a CPU-only process keeps the same key as one that never called this
-    (the test suite's in-process programs and its CLI children share compiled programs)."""
+    own call)."""
     done = {}
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_gpu_autotune_level" not in flags and _gpu_plugin():
-        os.environ["XLA_FLAGS"] = (flags + " --xla_gpu_autotune_level=0").strip()
-        done["XLA_FLAGS"] = os.environ["XLA_FLAGS"]
     import jax
     if cache is False:
         jax.config.update("jax_enable_compilation_cache", False)

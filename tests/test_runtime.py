@@ -1,4 +1,4 @@
-"""enac_jax.runtime: the CLI's process-wide JAX settings (compile cache, GPU autotune flag).
+"""enac_jax.runtime: the CLI's process-wide JAX settings (the compile cache).
 
 Each case runs in a fresh interpreter: XLA_FLAGS and the cache directory are per process."""
 import json
@@ -9,27 +9,26 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 PROBE = ("import json, os, sys, jax; from enac_jax import runtime; "
-         "runtime._gpu_plugin = (lambda: sys.argv[1] == '1') if len(sys.argv) > 1 else runtime._gpu_plugin; "
          "done = runtime.configure(); "
          "print(json.dumps(dict(done=done, flags=os.environ.get('XLA_FLAGS', ''), "
          "cache=jax.config.jax_compilation_cache_dir)))")
 
 
-def _probe(gpu=True, **env):
-    """configure() in a fresh interpreter; gpu: pretend a GPU plugin is (not) installed, None: look."""
+def _probe(**env):
+    """configure() in a fresh interpreter with these environment variables."""
     e = {k: v for k, v in os.environ.items()
          if k not in ("XLA_FLAGS", "JAX_COMPILATION_CACHE_DIR", "ENAC_JAX_CACHE_DIR")}
     e.update(env)
-    arg = [] if gpu is None else [str(int(gpu))]
-    out = subprocess.run([sys.executable, "-c", PROBE, *arg], env=e, cwd=ROOT, capture_output=True,
+    out = subprocess.run([sys.executable, "-c", PROBE], env=e, cwd=ROOT, capture_output=True,
                          text=True, check=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
 
-def test_cache_dir_and_autotune_flag(tmp_path):
+def test_cache_dir_and_flags_untouched(tmp_path):
+    """XLA_FLAGS are in the persistent cache key and the user's to set: configure() leaves them."""
     r = _probe(ENAC_JAX_CACHE_DIR=str(tmp_path / "c"), XLA_FLAGS="--xla_dump_to=/dev/null")
     assert r["cache"] == str(tmp_path / "c") and (tmp_path / "c").is_dir()
-    assert r["flags"].split() == ["--xla_dump_to=/dev/null", "--xla_gpu_autotune_level=0"]
+    assert r["flags"] == "--xla_dump_to=/dev/null" and r["done"] == {"cache_dir": str(tmp_path / "c")}
 
 
 def test_user_settings_win(tmp_path):
@@ -37,15 +36,6 @@ def test_user_settings_win(tmp_path):
                XLA_FLAGS="--xla_gpu_autotune_level=4")
     assert r["cache"] == str(tmp_path / "theirs") and not (tmp_path / "ours").exists()
     assert r["flags"] == "--xla_gpu_autotune_level=4" and r["done"] == {}
-
-
-def test_no_autotune_flag_without_a_gpu_plugin(tmp_path):
-    """XLA_FLAGS are in the persistent cache key: on a CPU-only install they stay untouched."""
-    import importlib.util
-    r = _probe(gpu=False, ENAC_JAX_CACHE_DIR="", XLA_FLAGS="--xla_dump_to=/dev/null")
-    assert r["flags"] == "--xla_dump_to=/dev/null" and "XLA_FLAGS" not in r["done"]
-    found = any(importlib.util.find_spec(n) for n in ("jax_cuda12_plugin", "jax_cuda13_plugin"))
-    assert ("XLA_FLAGS" in _probe(gpu=None, ENAC_JAX_CACHE_DIR="")["done"]) == found
 
 
 def test_cache_off_and_xdg_default(tmp_path):
