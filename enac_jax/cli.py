@@ -51,6 +51,9 @@ def _parser():
     c.add_argument("--vmap-seeds", action="store_true",
                    help="run all seeds of a learner × policy as one vmapped program (GPU)")
     c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    c.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="config variants (product over repeated --grid), e.g. "
+                        "enac.eps_kl=0.05,0.1; keys: train.HYPER_KEYS")
     gz = sub.add_parser("generalise", help="σ=0 learned policy vs CTC alone on unseen conditions")
     gz.add_argument("--run", required=True)
     gz.add_argument("--out", default=None, help="JSON file (default RUN/generalise.json; .md beside)")
@@ -159,7 +162,7 @@ def _dispatch(args) -> int:
     if args.cmd == "render":
         return _render(args)
     if args.cmd == "compare":
-        from .compare import run_compare
+        from .compare import parse_grid, run_compare
         from .config import ConfigError
         cfg = _load_cfg(args.config, args.overrides)
         split = lambda v: tuple(x.strip() for x in v.split(",") if x.strip()) if v else None
@@ -168,7 +171,8 @@ def _dispatch(args) -> int:
                 raise ConfigError(f"{flag}: must be >= 1, got {v}")
         run_compare(cfg, Path(args.out), learners=split(args.learners),
                     policies=split(args.policies), seeds=args.seeds, eval_every=args.eval_every,
-                    progress=not args.no_progress, resume=args.resume, vmap_seeds=args.vmap_seeds)
+                    progress=not args.no_progress, resume=args.resume, vmap_seeds=args.vmap_seeds,
+                    grid=parse_grid(args.grid))
         return 0
     if args.cmd == "generalise":
         from .generalise import main as generalise_main

@@ -16,6 +16,14 @@ the deterministic ACTOR (σ = 0; CMA-ES population = batch size).  Two curves pe
   ``compare.eval_every`` updates (and after the last): the like-for-like measure of the learned
   policy.  Evaluation rollouts are not counted in ``rollouts``.
 
+``grid`` (``--grid KEY=v1,v2,…``, repeatable; keys from :data:`enac_jax.train.HYPER_KEYS`: the
+reward breakpoints, the SAM's σ scale and floor, α / ε_KL, γ, ridge, gate, forgetting, …) adds
+config *variants*, the Cartesian product of the lists: every learner × policy × variant × seed is
+a run, labelled ``variant`` (e.g. ``"enac.eps_kl=0.1,policy.sigma_scale=0.5"``; ``""`` without a
+grid).  The variants differ only in numbers the Trainer takes as values (``TrainState.hp``), so
+they share the compiled programs of their learner × policy, and with ``vmap_seeds`` all variants
+× seeds of a learner × policy run as ONE program.
+
 Outputs in ``--out``: ``compare.json`` (rewritten after every finished run, so a killed study
 keeps its finished curves; ``resume=True`` skips the (learner, policy, seed) entries already in it),
 ``compare.png`` (mean and min–max over seeds against rollouts, CTC-alone line) and ``compare.md``
@@ -44,20 +52,64 @@ def _cfg_for(cfg: Config, learner: str, policy: str) -> Config:
                                actor=dataclasses.replace(cfg.actor, kind=policy))
 
 
-def _eval(tr, theta):
+def _eval(tr, theta, hp=None):
     """σ = 0 rollout of θ at the config's nominal initial deviation: (RMS ZMP [mm], fell)."""
     st, fell, _ = tr.evaluate(theta, jax.random.PRNGKey(0), mode="mean", record=False, n=1,
-                              deviation=tr.ep._fixed_dev)
+                              deviation=tr.ep._fixed_dev, hp=hp)
     s = summarize(jax.device_get(st), np.asarray(fell), tr.ep.horizon)
     return s["zmp_rms_mm"], bool(s["fell"])
 
 
 def _key(c):
-    return (c["learner"], c["policy"], int(c["seed"]))
+    return (c["learner"], c["policy"], c.get("variant", ""), int(c["seed"]))
 
 
-def vmapped_seeds(tr, seeds, mesh=None):
+def grid_variants(cfg: Config, grid: dict | None) -> list[tuple[str, Config]]:
+    """[(label, config)] of the Cartesian product of ``grid`` ({key: [values]}), in order; [("",
+    cfg)] without a grid.  Keys must be in ``train.HYPER_KEYS`` (numbers the compiled update takes
+    as values); each variant is validated like a ``--set`` (one-line ConfigError naming the key)."""
+    import itertools
+
+    from .config import from_dict
+    from .train import HYPER_KEYS
+    if not grid:
+        return [("", cfg)]
+    for k, vs in grid.items():
+        if k not in HYPER_KEYS:
+            raise ConfigError(f"--grid {k}: not a sweepable number; one of {', '.join(HYPER_KEYS)}")
+        if not vs:
+            raise ConfigError(f"--grid {k}: no values")
+    keys = sorted(grid)
+    base = to_dict(cfg)
+    out = []
+    for vals in itertools.product(*(grid[k] for k in keys)):
+        sets = [f"{k}={v}" for k, v in zip(keys, vals)]
+        out.append((",".join(sets), from_dict(base, sets)))
+    return out
+
+
+def parse_grid(items) -> dict:
+    """``["KEY=v1,v2", …]`` (the CLI's ``--grid``) → {key: [float, …]}; a bad item is a
+    ConfigError naming it."""
+    grid = {}
+    for it in items or ():
+        k, sep, vs = it.partition("=")
+        try:
+            if not sep or not k.strip():
+                raise ValueError
+            grid[k.strip()] = [float(v) for v in vs.split(",")]
+        except ValueError:
+            raise ConfigError(f"--grid {it!r}: expected KEY=v1,v2,… with numbers") from None
+    return grid
+
+
+def vmapped_seeds(tr, seeds, mesh=None, hypers=None):
     """(update, evaluate, state) running every seed of one learner × policy as ONE program.
+
+    ``hypers`` (optional): one ``train.Hyper`` per seed (a grid variant's numbers, see
+    :func:`grid_variants`); member i is (seeds[i], hypers[i]), so seeds × configs are one sweep
+    axis.  Default: ``tr.hp`` for every member.  ``evaluate(theta, hp)`` takes the stacked θ and
+    ``hp`` (``state.hp``).
 
     The TrainStates of the seeds are stacked on a leading axis S and ``Trainer._update`` (or
     ``_update_baseline``) runs under :func:`distributed.sweep_map` (``jax.vmap`` with
@@ -71,14 +123,8 @@ def vmapped_seeds(tr, seeds, mesh=None):
     θ.  Same numbers as the seed-by-seed loop up to float32 reassociation
     (``tests/test_compare.py``, ``tests/test_distributed.py`` on 4 fake devices).
 
-    Configs as a sweep axis (several configs that differ only in numbers, e.g.
-    ``policy.sigma_scale`` or ``enac.eps_kl``) is not offered: the Trainer bakes those numbers
-    into its program as Python constants (the optimizer is built from ``enac.eps_kl`` /
-    ``enac.alpha``, the SAM's σ(r) closes over ``policy.sigma_scale``, the reward over its
-    breakpoints), and ``batch_map`` may not close over traced values, so carrying them per sweep
-    member means the Trainer taking them as state or arguments (enac_jax/train.py).  Configs
-    that change shapes (ACTOR layout or kind, batch size, horizon) need separate programs in any
-    case.
+    Configs that change shapes or the program's structure (ACTOR layout or kind, learner,
+    batch size, horizon, ``enac.step``) need separate programs.
     """
     import copy
 
@@ -92,22 +138,31 @@ def vmapped_seeds(tr, seeds, mesh=None):
     sw = copy.copy(tr)          # the same Trainer, its rollouts over the sweep mesh's batch axis
     sw.mesh = mesh
     fn = sw._update if sw.learner is None else sw._update_baseline
-    states = [tr.init_state().replace(key=jax.random.PRNGKey(s)) for s in seeds]
+    hypers = [tr.hp] * len(seeds) if hypers is None else list(hypers)
+    if len(hypers) != len(seeds):
+        raise ValueError(f"vmapped_seeds: {len(seeds)} seeds but {len(hypers)} hypers")
+    states = [tr.init_state().replace(key=jax.random.PRNGKey(s), hp=h) for s, h in zip(seeds, hypers)]
     ts = distributed.shard_sweep(jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states), mesh)
     update = distributed.sweep_map(fn, mesh)
     dev = tr.ep._fixed_dev
     k0 = jax.random.PRNGKey(0)
 
-    def ev(theta):
-        st, fell, _ = sw._evaluate(theta, k0, mode="mean", record=False, n=1, deviation=dev)
+    def ev(theta, hp):
+        st, fell, _ = sw._evaluate(theta, k0, mode="mean", record=False, n=1, deviation=dev, hp=hp)
         return st, fell
     evaluate = distributed.sweep_map(ev, mesh)
     update.mesh = evaluate.mesh = mesh
     return update, evaluate, ts
 
 
-def _new_curve(learner, policy, seed, K, **extra):
-    return {"learner": learner, "policy": policy, "seed": int(seed), "K": K, **extra,
+def _name(c):
+    v = c.get("variant", "")
+    return f"{c['learner']}/{c['policy']}" + (f"/{v}" if v else "") + f"/seed {c['seed']}"
+
+
+def _new_curve(learner, policy, seed, K, variant="", **extra):
+    return {"learner": learner, "policy": policy, "variant": variant, "seed": int(seed), "K": K,
+            **extra,
             "rollouts": [], "zmp_rms_mm": [], "return": [], "fell": [], "wall_s": [],
             "eval_update": [], "eval_rollouts": [], "eval_zmp_rms_mm": [], "eval_fell": []}
 
@@ -129,13 +184,16 @@ def _eval_rows(st, fell, horizon):
     return rows
 
 
-def _run_vmapped(tr, learner, pol, seeds, cfg, eval_every, bar=None):
-    """Curves of every seed in ``seeds`` from one vmapped program (see :func:`vmapped_seeds`)."""
-    update, evaluate, ts = vmapped_seeds(tr, seeds)
-    curves = [_new_curve(learner, pol, s, tr.K, vmapped_seeds=len(seeds)) for s in seeds]
+def _run_vmapped(tr, learner, pol, seeds, cfg, eval_every, bar=None, members=None):
+    """Curves of every seed in ``seeds`` from one vmapped program (see :func:`vmapped_seeds`);
+    ``members`` (optional): [(variant label, train.Hyper)] per seed, for grid variants."""
+    members = [("", tr.hp)] * len(seeds) if members is None else members
+    update, evaluate, ts = vmapped_seeds(tr, seeds, hypers=[h for _, h in members])
+    curves = [_new_curve(learner, pol, s, tr.K, variant=v, vmapped_seeds=len(seeds))
+              for s, (v, _) in zip(seeds, members)]
 
     def do_eval(u):
-        for c, (z, fl) in zip(curves, _eval_rows(*evaluate(ts.theta), tr.ep.horizon)):
+        for c, (z, fl) in zip(curves, _eval_rows(*evaluate(ts.theta, ts.hp), tr.ep.horizon)):
             _add_eval(c, u, u * tr.batch, z, fl)
 
     t_run = time.time()
@@ -154,7 +212,7 @@ def _run_vmapped(tr, learner, pol, seeds, cfg, eval_every, bar=None):
         if (u + 1) % eval_every == 0 or u + 1 == cfg.train.updates:
             do_eval(u + 1)
         if bar is not None:
-            bar.set_description(f"{learner}/{pol}/{len(seeds)} seeds")
+            bar.set_description(f"{learner}/{pol}/{len(seeds)} members")
             bar.update(len(seeds))
     for c in curves:
         c["seconds"] = time.time() - t_run
@@ -163,7 +221,7 @@ def _run_vmapped(tr, learner, pol, seeds, cfg, eval_every, bar=None):
 
 def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seeds=None,
                 eval_every=None, progress: bool = True, resume: bool = False,
-                vmap_seeds: bool = False) -> dict:
+                vmap_seeds: bool = False, grid: dict | None = None) -> dict:
     """Run the study into ``out`` (see the module docstring); returns the result dict.
 
     ``learners`` / ``policies`` / ``seeds`` / ``eval_every`` default to ``cfg.compare``; seeds are
@@ -179,6 +237,8 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
     eval_every = int(eval_every or c.eval_every)
     # validate names with the config's own checks (one-line ConfigError naming the key)
     from_dict({"compare": {"learners": list(learners), "policies": list(policies)}})
+    from .train import hyper
+    variants = [(v, hyper(vc)) for v, vc in grid_variants(cfg, grid)]
     out = Path(out)
     path = out / "compare.json"
     cfg_dict = to_dict(cfg)
@@ -203,8 +263,8 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
                   "budget": {"rollouts_per_update": None, "updates": cfg.train.updates},
                   "device": str(jax.devices()[0]), "curves": []}
     done = {_key(cv) for cv in result["curves"]}
-    todo = [(l, p, s) for l in learners for p in policies for s in range(seeds)
-            if (l, p, s) not in done]
+    todo = [(l, p, (v, h), s) for l in learners for p in policies for v, h in variants
+            for s in range(seeds) if (l, p, v, s) not in done]
     total = len(todo) * cfg.train.updates
     bar = None
     if progress and total:
@@ -214,22 +274,23 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
     trainers = {}
     if vmap_seeds:    # one program per learner × policy, every missing seed at once
         groups = {}
-        for learner, pol, seed in todo:
-            groups.setdefault((learner, pol), []).append(seed)
+        for learner, pol, var, seed in todo:
+            groups.setdefault((learner, pol), []).append((var, seed))
         todo = []
-        for (learner, pol), ss in groups.items():
+        for (learner, pol), ms in groups.items():
             tr = Trainer(_cfg_for(cfg, learner, pol), ep)
             result["budget"]["rollouts_per_update"] = tr.batch
-            cs = _run_vmapped(tr, learner, pol, ss, cfg, eval_every, bar)
+            cs = _run_vmapped(tr, learner, pol, [s for _, s in ms], cfg, eval_every, bar,
+                              members=[var for var, _ in ms])
             result["curves"].extend(cs)
             _write_json(result, path)
             del tr
             if progress:
                 for c in cs:
-                    print(f"{learner}/{pol}/seed {c['seed']}: σ=0 RMS ZMP {c['eval_zmp_rms_mm'][0]:.1f}"
+                    print(f"{_name(c)}: σ=0 RMS ZMP {c['eval_zmp_rms_mm'][0]:.1f}"
                           f" -> {c['eval_zmp_rms_mm'][-1]:.1f} mm, {c['seconds']:.0f} s (vmapped)",
                           file=sys.stderr)
-    for learner, pol, seed in todo:
+    for learner, pol, (variant, hp), seed in todo:
         cl = _cfg_for(cfg, learner, pol)
         if (learner, pol) not in trainers:
             trainers.clear()          # one learner × policy at a time: compiled programs freed
@@ -240,11 +301,12 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
         ev = evaluators[pol]
         result["budget"]["rollouts_per_update"] = tr.batch
         # the seed only sets the rollout keys (the learners' init takes no key; θ0 is the same)
-        ts = tr.init_state().replace(key=jax.random.PRNGKey(seed))
-        curve = _new_curve(learner, pol, seed, tr.K)
+        # a grid variant's numbers are values of the state: the same compiled update
+        ts = tr.init_state().replace(key=jax.random.PRNGKey(seed), hp=hp)
+        curve = _new_curve(learner, pol, seed, tr.K, variant=variant)
 
         def evaluate(u):
-            _add_eval(curve, u, u * tr.batch, *_eval(ev, ts.theta))
+            _add_eval(curve, u, u * tr.batch, *_eval(ev, ts.theta, hp))
 
         t_run = time.time()
         evaluate(0)
@@ -261,7 +323,7 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
             if (u + 1) % eval_every == 0 or u + 1 == cfg.train.updates:
                 evaluate(u + 1)
             if bar is not None:
-                bar.set_description(f"{learner}/{pol}/s{seed}")
+                bar.set_description(_name(curve))
                 bar.update(1)
                 bar.set_postfix(batch=_fmt(curve['zmp_rms_mm'][-1]) + "mm",
                                 eval=f"{curve['eval_zmp_rms_mm'][-1]:.1f}mm")
@@ -269,7 +331,7 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
         result["curves"].append(curve)
         _write_json(result, path)     # after every finished run: a killed study keeps it
         if progress:
-            print(f"{learner}/{pol}/seed {seed}: σ=0 RMS ZMP {curve['eval_zmp_rms_mm'][0]:.1f} -> "
+            print(f"{_name(curve)}: σ=0 RMS ZMP {curve['eval_zmp_rms_mm'][0]:.1f} -> "
                   f"{curve['eval_zmp_rms_mm'][-1]:.1f} mm, {curve['seconds']:.0f} s", file=sys.stderr)
     if bar is not None:
         bar.close()
@@ -312,11 +374,8 @@ def summary_table(result: dict, curve: str = "eval") -> list[dict]:
     :func:`enac_reinforce_ratio`).
     """
     target = result["target_zmp_rms_mm"]
-    groups: dict = {}
-    for c in result["curves"]:
-        groups.setdefault((c["learner"], c["policy"]), []).append(c)
     rows = []
-    for (l, p), cs in groups.items():
+    for (l, p, var), cs in _groups(result).items():
         if curve == "eval":
             # a σ = 0 evaluation that fell never counts as reaching the target
             hits = [rollouts_to_target(c["eval_rollouts"],
@@ -331,7 +390,7 @@ def summary_table(result: dict, curve: str = "eval") -> list[dict]:
         reached = [h for h in hits if h is not None]
         med = float(np.median([math.inf if h is None else h for h in hits]))
         rows.append({
-            "learner": l, "policy": p, "seeds": len(cs),
+            "learner": l, "policy": p, "variant": var, "seeds": len(cs),
             "final_eval_mm": (float(fin_e.mean()), float(fin_e.std())),
             "final_batch_mm": ((float(np.nanmean(fin_b)), float(np.nanstd(fin_b)))
                                if np.isfinite(fin_b).any() else (None, None)),
@@ -342,11 +401,20 @@ def summary_table(result: dict, curve: str = "eval") -> list[dict]:
             "falls_eval": int(sum(sum(bool(x) for x in c["eval_fell"]) for c in cs)),
             "budget": max(max(c["rollouts"]) for c in cs),
         })
-    by = {(r["learner"], r["policy"]): r for r in rows}
+    by = {(r["learner"], r["policy"], r["variant"]): r for r in rows}
     for r in rows:
-        if r["learner"] == "enac" and ("reinforce", r["policy"]) in by:
-            r["ratio_vs_reinforce"] = enac_reinforce_ratio(r, by[("reinforce", r["policy"])])
+        other = by.get(("reinforce", r["policy"], r["variant"]))
+        if r["learner"] == "enac" and other is not None:
+            r["ratio_vs_reinforce"] = enac_reinforce_ratio(r, other)
     return rows
+
+
+def _groups(result) -> dict:
+    """{(learner, policy, variant): [curves]} in the order of ``result["curves"]``."""
+    groups: dict = {}
+    for c in result["curves"]:
+        groups.setdefault((c["learner"], c["policy"], c.get("variant", "")), []).append(c)
+    return groups
 
 
 def enac_reinforce_ratio(enac_row: dict, reinforce_row: dict) -> dict:
@@ -378,10 +446,11 @@ def summary_markdown(result: dict, curve: str = "eval") -> str:
         f"{'σ = 0 evaluations' if curve == 'eval' else 'training batches'}: median over seeds "
         "(not reached counted as ∞) [range over the seeds that reached it].",
         "",
-        "| learner | policy | K | final RMS ZMP σ=0 [mm] | final RMS ZMP batch [mm] | "
-        "rollouts to target | not reached | falls (train / σ=0) |",
-        "|---|---|---|---|---|---|---|---|",
     ]
+    var = any(r["variant"] for r in rows)      # a grid: one column naming each variant
+    lines += ["| learner | policy | " + ("variant | " if var else "") + "K | final RMS ZMP σ=0 [mm] | "
+              "final RMS ZMP batch [mm] | rollouts to target | not reached | falls (train / σ=0) |",
+              "|---|---|---|---|---|---|---|---|" + ("---|" if var else "")]
     K = {(c["learner"], c["policy"]): c.get("K") for c in result["curves"]}
     for r in rows:
         rng = r["to_target_range"]
@@ -389,7 +458,9 @@ def summary_markdown(result: dict, curve: str = "eval") -> str:
         if rng is not None:
             tt += f" [{rng[0]}–{rng[1]}]"
         fe, fb = r["final_eval_mm"], r["final_batch_mm"]
-        lines.append(f"| {r['learner']} | {r['policy']} | {K[(r['learner'], r['policy'])]} | "
+        lines.append(f"| {r['learner']} | {r['policy']} | "
+                     + (f"{r['variant'] or 'config'} | " if var else "")
+                     + f"{K[(r['learner'], r['policy'])]} | "
                      f"{fe[0]:.1f} ± {fe[1]:.1f} | "
                      + ("all fell" if fb[0] is None else f"{fb[0]:.1f} ± {fb[1]:.1f}")
                      + f" | {tt} | "
@@ -401,7 +472,8 @@ def summary_markdown(result: dict, curve: str = "eval") -> str:
             q = r["ratio_vs_reinforce"]
             v = "n/a (neither reached the target)" if q["value"] is None else \
                 f"{'' if q['bound'] == '=' else q['bound'] + ' '}{q['value']:.2f}"
-            lines.append(f"ENAC / REINFORCE rollouts-to-target ({r['policy']}): {v}")
+            lines.append(f"ENAC / REINFORCE rollouts-to-target ({r['policy']}"
+                         + (f", {r['variant']}" if r["variant"] else "") + f"): {v}")
     return "\n".join(lines) + "\n"
 
 
@@ -411,10 +483,7 @@ def _figure(result, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
-    groups = {}
-    for c in result["curves"]:
-        groups.setdefault((c["learner"], c["policy"]), []).append(c)
-    for (l, p), cs in groups.items():
+    for (l, p, var), cs in _groups(result).items():
         ls = "-" if p == "fuzzy" else "--"
         for ax, xk, yk in ((axes[0], "rollouts", "zmp_rms_mm"),
                            (axes[1], "eval_rollouts", "eval_zmp_rms_mm")):
@@ -423,7 +492,7 @@ def _figure(result, path):
             y = np.array([[np.nan if v is None else v for v in c[yk][:n]] for c in cs], float)
             with np.errstate(all="ignore"), warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)   # all-NaN columns: a gap
-                line, = ax.plot(x, np.nanmean(y, 0), ls, label=f"{l} / {p} (n={len(cs)})")
+                line, = ax.plot(x, np.nanmean(y, 0), ls, label=f"{l} / {p}" + (f" / {var}" if var else "") + f" (n={len(cs)})")
                 ax.fill_between(x, np.nanmin(y, 0), np.nanmax(y, 0), alpha=0.15,
                                 color=line.get_color())
     for ax, title in ((axes[0], "training batch"), (axes[1], "σ = 0 evaluation")):
@@ -439,5 +508,5 @@ def _figure(result, path):
     plt.close(fig)
 
 
-__all__ = ["run_compare", "rollouts_to_target", "summary_table", "summary_markdown",
+__all__ = ["run_compare", "grid_variants", "parse_grid", "rollouts_to_target", "summary_table", "summary_markdown",
            "enac_reinforce_ratio"]

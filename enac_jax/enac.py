@@ -355,7 +355,11 @@ def make_optimizer(mode="fixed", alpha=0.1, eps_kl=None, schedule=None, max_norm
             raise ValueError("make_optimizer: mode 'schedule' needs schedule=")
         parts = [optax.sgd(make_schedule(schedule, alpha))]
     elif mode == "trust_region":
-        if eps_kl is None or not eps_kl > 0:
+        try:   # ε_KL may be a traced value (a sweep member's, train.Hyper): checked where concrete
+            bad = eps_kl is None or not bool(eps_kl > 0)
+        except jax.errors.ConcretizationTypeError:
+            bad = False
+        if bad:
             raise ValueError(f"make_optimizer: mode 'trust_region' needs eps_kl > 0, got {eps_kl!r}")
         parts = [scale_by_trust_region(eps_kl, max_alpha=max_alpha), optax.sgd(1.0)]
     else:

@@ -38,6 +38,7 @@ class TrainState:
     key: jax.Array
     update: jax.Array
     lstate: object = None     # state of a baseline learner (train.learner != "enac"); 0 for ENAC
+    hp: "Hyper" = None        # the config's numbers (Trainer.hp); not checkpointed: from the config
 
 
 def reward_params(cfg: Config) -> fuzzy.RewardParams:
@@ -45,6 +46,44 @@ def reward_params(cfg: Config) -> fuzzy.RewardParams:
     return fuzzy.RewardParams(x_small_end=r.x_small, x_medium_peak=r.x_medium, x_huge_start=r.x_huge,
                               y_small_end=r.y_small, y_medium_peak=r.y_medium, y_huge_start=r.y_huge,
                               good=r.good)
+
+
+# the config keys a sweep member may change without changing the compiled program (compare --grid)
+HYPER_KEYS = ("policy.sigma_scale", "policy.sigma_min", "enac.alpha", "enac.eps_kl", "enac.gamma",
+              "enac.ridge", "enac.gate_eps", "enac.forgetting", "enac.post_step_decay",
+              "enac.max_fall_fraction", "reward.x_small", "reward.x_medium", "reward.x_huge",
+              "reward.y_small", "reward.y_medium", "reward.y_huge", "reward.good")
+
+
+@struct.dataclass
+class Hyper:
+    """The numbers of a config (``HYPER_KEYS``) that the ENAC update and the rollouts take as
+    values, not as constants baked into the program: the fuzzy reward's breakpoints, the SAM's
+    σ(r̂) scale and floor, the step size (α or ε_KL), γ, the ridge, the gate, forgetting, the
+    post-step decay and the fall threshold.  They travel in ``TrainState.hp``, so the members of
+    a sweep (seeds × configs, ``compare --grid``) that differ only in these numbers run as one
+    vmapped program.  The baseline learners' own settings (``baselines.*``) stay constants."""
+    reward: fuzzy.RewardParams
+    sigma_scale: jax.Array
+    sigma_min: jax.Array
+    alpha: jax.Array
+    eps_kl: jax.Array
+    gamma: jax.Array
+    ridge: jax.Array
+    gate_eps: jax.Array
+    forgetting: jax.Array
+    post_step_decay: jax.Array
+    max_fall_fraction: jax.Array
+
+
+def hyper(cfg: Config) -> Hyper:
+    f = lambda x: jnp.asarray(0.0 if x is None else x, jnp.float32)
+    e, pc = cfg.enac, cfg.policy
+    return Hyper(reward=jax.tree_util.tree_map(f, reward_params(cfg)),
+                 sigma_scale=f(pc.sigma_scale), sigma_min=f(pc.sigma_min), alpha=f(e.alpha),
+                 eps_kl=f(e.eps_kl), gamma=f(e.gamma), ridge=f(e.ridge), gate_eps=f(e.gate_eps),
+                 forgetting=f(e.forgetting), post_step_decay=f(e.post_step_decay),
+                 max_fall_fraction=f(e.max_fall_fraction))
 
 
 def build_actor(cfg: Config):
@@ -84,19 +123,14 @@ class Trainer:
         self.ep = episode if episode is not None else Episode(cfg)
         self.module, self.theta0, self.unravel, self.apply = build_actor(cfg)
         self.K = int(self.theta0.shape[0])
-        rp = reward_params(cfg)
-        self.reward_fn = lambda dx, dy: fuzzy.zmp_reinforcement(dx, dy, rp)
-        pc = cfg.policy
-        self.sigma_fn = lambda r: policy.sam_sigma(r, pc.sigma_scale, pc.sigma_min)
+        self.hp = hyper(cfg)
+        self.reward_fn, self.sigma_fn = self.reward_sigma(self.hp)
         e = cfg.enac
         self.batch = 1 if e.mode == "sequential" else e.batch_size
         self.mesh = distributed.make_mesh()    # every device of every process, axis "batch"
         if e.mode != "sequential":
             distributed.check_batch(self.batch, self.mesh, "enac.batch_size")
-        self.optimizer = enac.make_optimizer(
-            mode=e.step, alpha=e.alpha, eps_kl=e.eps_kl,
-            schedule={"kind": "exponential", "decay": 0.98} if e.step == "schedule" else None,
-            max_norm=e.max_norm or None)
+        self.optimizer = self.make_optimizer(self.hp)
         self.learner = None
         if cfg.train.learner != "enac":
             from .baselines import get_learner
@@ -113,8 +147,25 @@ class Trainer:
         # array arguments replicated over the mesh before the call: a fresh state (single-device
         # arrays) and the outputs of an update (on the mesh) then hit the same compiled program
         self.update = distributed.on_mesh(self.update, self.mesh)
-        self.evaluate = distributed.on_mesh(self.evaluate, self.mesh,
-                                            static_argnames=("mode", "record", "n"))
+        ev = distributed.on_mesh(self.evaluate, self.mesh, static_argnames=("mode", "record", "n"))
+        # hp always an argument (default self.hp): one compiled evaluation for every grid variant
+        self.evaluate = lambda theta, key, hp=None, **kw: ev(
+            theta, key, hp=self.hp if hp is None else hp, **kw)
+
+    @staticmethod
+    def reward_sigma(hp: Hyper):
+        """(reward_fn(Δx, Δy), sigma_fn(r̂)) of these numbers."""
+        return (lambda dx, dy: fuzzy.zmp_reinforcement(dx, dy, hp.reward),
+                lambda r: policy.sam_sigma(r, hp.sigma_scale, hp.sigma_min))
+
+    def make_optimizer(self, hp: Hyper):
+        """The actor step of ``enac.step`` with α / ε_KL from ``hp`` (values inside the update;
+        the optimizer state's structure does not depend on them)."""
+        e = self.cfg.enac
+        return enac.make_optimizer(
+            mode=e.step, alpha=hp.alpha, eps_kl=hp.eps_kl,
+            schedule={"kind": "exponential", "decay": 0.98} if e.step == "schedule" else None,
+            max_norm=e.max_norm or None)
 
     # ------------------------------------------------------------------ state
     def init_state(self) -> TrainState:
@@ -124,30 +175,34 @@ class Trainer:
         return TrainState(theta=self.theta0, opt_state=self.optimizer.init(self.theta0),
                           stats=enac.stats_init(self.K, self.theta0.dtype),
                           w_ref=jnp.zeros_like(self.theta0), key=key,
-                          update=jnp.zeros((), jnp.int32), lstate=lstate)
+                          update=jnp.zeros((), jnp.int32), lstate=lstate, hp=self.hp)
 
     # ------------------------------------------------------------------ rollouts
     def rollouts(self, theta, key, n, mode="stochastic", record=False, deviation=None,
-                 explore=None):
+                 explore=None, hp=None):
+        """n rollouts of θ (numbers ``hp``, default ``self.hp``); explore: (n,) noise scale per
+        rollout (train.probe: 0 for rollout 0) or None."""
         keys = jax.random.split(key, n)
-        if explore is not None:   # (n,) noise scale per rollout (train.probe: 0 for rollout 0)
-            fn = lambda k, x, theta, deviation: self.ep.rollout(
-                k, self.reward_fn, self.apply, theta, self.sigma_fn, mode=mode,
-                gamma=self.cfg.enac.gamma, record=record, deviation=deviation, explore=x)
-            return distributed.batch_map(fn, self.mesh, keys, explore, replicated=(theta, deviation))
-        fn = lambda k, theta, deviation: self.ep.rollout(
-            k, self.reward_fn, self.apply, theta, self.sigma_fn, mode=mode,
-            gamma=self.cfg.enac.gamma, record=record, deviation=deviation)
-        # vmap over the keys, batch sharded over the mesh; θ and the deviation replicated
-        return distributed.batch_map(fn, self.mesh, keys, replicated=(theta, deviation))
+        hp = self.hp if hp is None else hp
+
+        def fn(k, x, theta, deviation, hp):
+            reward_fn, sigma_fn = self.reward_sigma(hp)
+            return self.ep.rollout(k, reward_fn, self.apply, theta, sigma_fn, mode=mode,
+                                   gamma=hp.gamma, record=record, deviation=deviation,
+                                   **({} if x is None else {"explore": x}))
+        # vmap over the keys, batch sharded over the mesh; θ, the deviation and hp replicated
+        if explore is None:
+            return distributed.batch_map(lambda k, *r: fn(k, None, *r), self.mesh, keys,
+                                         replicated=(theta, deviation, hp))
+        return distributed.batch_map(fn, self.mesh, keys, explore, replicated=(theta, deviation, hp))
 
     def _update(self, ts: TrainState):
-        e = self.cfg.enac
+        hp = ts.hp
         key, k_roll = jax.random.split(ts.key)
         probe = self.cfg.train.probe
         learn = jnp.arange(self.batch) > 0          # train.probe: rollout 0 is not learned from
         explore = learn.astype(jnp.float32) if probe else None
-        psi, R, st, fell, _ = self.rollouts(ts.theta, k_roll, self.batch, explore=explore)
+        psi, R, st, fell, _ = self.rollouts(ts.theta, k_roll, self.batch, explore=explore, hp=hp)
         finite = jnp.all(jnp.isfinite(psi), axis=1) & jnp.isfinite(R)
         ok = finite & ~fell
         if probe:   # rollout 0 is the σ = 0 probe: reported, never learned from
@@ -157,20 +212,20 @@ class Trainer:
             fall_frac = 1.0 - jnp.sum(ok.astype(jnp.float32)) / max(self.batch - 1, 1)
         else:
             fall_frac = 1.0 - jnp.mean(ok.astype(jnp.float32))
-        skip = fall_frac > e.max_fall_fraction
+        skip = fall_frac > hp.max_fall_fraction
         mask = ok & ~skip
         res = enac.enac_update(ts.theta, ts.opt_state, ts.stats, psi, R, mask.astype(psi.dtype),
-                               ridge=e.ridge, forgetting=e.forgetting, gate_eps=e.gate_eps,
-                               w_ref=ts.w_ref, optimizer=self.optimizer,
-                               post_step_decay=e.post_step_decay)
+                               ridge=hp.ridge, forgetting=hp.forgetting, gate_eps=hp.gate_eps,
+                               w_ref=ts.w_ref, optimizer=self.make_optimizer(hp),
+                               post_step_decay=hp.post_step_decay)
         # a skipped update keeps θ, the optimizer state, the statistics and w_ref as they were
         # (enac_update with an all-zero mask would still step on the carried statistics); the
         # key and the update counter advance
         keep = lambda old, upd: jax.tree_util.tree_map(lambda a, b: jnp.where(skip, a, b), old, upd)
         theta, opt_state, stats, w_ref = keep((ts.theta, ts.opt_state, ts.stats, ts.w_ref),
                                               (res.theta, res.opt_state, res.stats, res.w_ref))
-        new = TrainState(theta=theta, opt_state=opt_state, stats=stats, w_ref=w_ref,
-                         key=key, update=ts.update + 1, lstate=ts.lstate)
+        new = ts.replace(theta=theta, opt_state=opt_state, stats=stats, w_ref=w_ref,
+                         key=key, update=ts.update + 1)
         m = _episode_metrics(st, fell, mask)
         m.update(w_norm=jnp.linalg.norm(jnp.where(jnp.isfinite(res.w), res.w, 0.0)),
                  gate_angle=res.angle, stepped=res.stepped & ~skip, fall_fraction=fall_frac,
@@ -183,22 +238,23 @@ class Trainer:
         """The same harness for the other learners (enac_jax.baselines): action-space learners
         use ψ and R of SAM rollouts like ENAC; parameter-space learners run one θ_n per rollout
         with the deterministic ACTOR (σ = 0) and use only R_n."""
-        e = self.cfg.enac
+        hp = ts.hp
         key, k_roll, k_samp = jax.random.split(ts.key, 3)
         L = self.learner
         if L.kind == "action":
-            psi, R, st, fell, _ = self.rollouts(ts.lstate.theta, k_roll, self.batch)
+            psi, R, st, fell, _ = self.rollouts(ts.lstate.theta, k_roll, self.batch, hp=hp)
             finite = jnp.all(jnp.isfinite(psi), axis=1) & jnp.isfinite(R)
         else:
             thetas = L.sample(ts.lstate, k_samp, self.batch)
             keys = jax.random.split(k_roll, self.batch)
-            fn = lambda th, k: self.ep.rollout(k, self.reward_fn, self.apply, th, self.sigma_fn,
-                                               mode="mean", gamma=e.gamma)
+            reward_fn, sigma_fn = self.reward_sigma(hp)
+            fn = lambda th, k: self.ep.rollout(k, reward_fn, self.apply, th, sigma_fn,
+                                               mode="mean", gamma=hp.gamma)
             psi, R, st, fell, _ = jax.vmap(fn)(thetas, keys)
             finite = jnp.isfinite(R)
         ok = finite & ~fell
         fall_frac = 1.0 - jnp.mean(ok.astype(jnp.float32))
-        skip = fall_frac > e.max_fall_fraction
+        skip = fall_frac > hp.max_fall_fraction
         mask = ok & ~skip
         if L.kind == "action":
             ls = L.update(ts.lstate, psi, R, mask.astype(jnp.float32))
@@ -214,9 +270,9 @@ class Trainer:
                  skipped=skip, theta_norm=jnp.linalg.norm(theta), J=z)
         return new, m
 
-    def _evaluate(self, theta, key, mode="mean", record=False, n=1, deviation=None):
+    def _evaluate(self, theta, key, mode="mean", record=False, n=1, deviation=None, hp=None):
         psi, R, st, fell, traj = self.rollouts(theta, key, n, mode=mode, record=record,
-                                               deviation=deviation)
+                                               deviation=deviation, hp=hp)
         return st, fell, traj
 
 
@@ -281,7 +337,7 @@ def _save(mgr, ts: TrainState, step: int) -> bool:
     atomically once the save has finished); checksum files of steps Orbax has deleted
     (``max_to_keep``) are removed.  Returns whether Orbax saved the step."""
     import orbax.checkpoint as ocp
-    host = jax.device_get(ts)
+    host = jax.device_get(ts.replace(hp=None))    # hp comes from the run's config, not the file
     saved = bool(mgr.save(step, args=ocp.args.StandardSave(host)))
     mgr.wait_until_finished()
     if jax.process_index() != 0:      # Orbax writes from the primary process; so do we
@@ -332,7 +388,7 @@ def restore_state(out: Path, template: TrainState, step=None):
         mgr.close()
     else:
         steps = [step]
-    tmpl = jax.device_get(template)
+    tmpl = jax.device_get(template.replace(hp=None))
     for s in steps:
         mgr = _ckpt_manager(out)
         try:
@@ -347,10 +403,10 @@ def restore_state(out: Path, template: TrainState, step=None):
             if not f.exists():
                 print(f"warning: checkpoint {s} has no checksum file ({f.name}); restored "
                       "unverified", file=sys.stderr)
-                return ts, int(s)
+                return ts.replace(hp=template.hp), int(s)
             try:
                 if f.read_text().strip() == _checksum(ts):
-                    return ts, int(s)
+                    return ts.replace(hp=template.hp), int(s)
                 why = "checksum mismatch"
             except (OSError, UnicodeDecodeError) as e:
                 why = f"checksum file: {type(e).__name__}"

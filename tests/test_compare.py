@@ -142,6 +142,7 @@ def test_summary_table_medians_ranges_and_ratio():
     assert "ratio_vs_reinforce" not in r
     md = compare.summary_markdown(_result(curves))
     assert "| enac | fuzzy | 170 | 13.0 ± 6.4 |" in md and "128 [64–128]" in md
+    assert "variant" not in md                     # no grid: no variant column
     assert "not reached [256–256] | 2/3 |" in md and "(fuzzy): < 0.40" in md
 
     # both reached: the plain ratio of the medians (ENAC 64 vs REINFORCE 256 → 0.25)
@@ -231,7 +232,7 @@ def test_vmapped_seeds_equal_the_seed_by_seed_updates():
         for k in ("ret", "zmp_rms_mm"):
             np.testing.assert_allclose(float(m[k][i]), float(mi[k]), rtol=1e-5)
     assert not np.allclose(np.asarray(ts.theta[0]), np.asarray(ts.theta[1]))  # seeds differ
-    st, fell = evaluate(ts.theta)
+    st, fell = evaluate(ts.theta, ts.hp)
     assert np.asarray(fell).shape == (3, 1) and len(compare._eval_rows(st, fell, ep.horizon)) == 3
     # the study's driver over the same program: curves per seed, σ = 0 evaluations before and after
     c2 = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, updates=2))
@@ -239,3 +240,57 @@ def test_vmapped_seeds_equal_the_seed_by_seed_updates():
     assert [c["seed"] for c in curves] == seeds and all(c["vmapped_seeds"] == 3 for c in curves)
     assert all(c["rollouts"] == [8, 16] and c["eval_update"] == [0, 1, 2] for c in curves)
     np.testing.assert_allclose(curves[1]["zmp_rms_mm"][-1], float(m["zmp_rms_mm"][1]), rtol=1e-5)
+
+
+# --------------------------------------------------------------------------- configs as a sweep axis
+def test_grid_variants_in_one_vmapped_program_equal_their_own_configs():
+    """compare --grid: members (seed, config variant) of ONE vmapped program = a Trainer built from
+    each variant's own config, stepped alone (its numbers as the program's values, train.Hyper).
+    Variants change ε_KL, the post-step decay and the reward breakpoints; they must change θ."""
+    from test_distributed import _fake_episode_cls
+    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml",
+                      ["enac.batch_size=8", "enac.eps_kl=0.5", "enac.post_step_decay=0.5"])
+    grid = compare.parse_grid(["enac.eps_kl=0.5,0.05", "reward.x_small=0.01,0.001"])
+    variants = compare.grid_variants(cfg, grid)
+    assert [v for v, _ in variants] == [
+        "enac.eps_kl=0.5,reward.x_small=0.01", "enac.eps_kl=0.5,reward.x_small=0.001",
+        "enac.eps_kl=0.05,reward.x_small=0.01", "enac.eps_kl=0.05,reward.x_small=0.001"]
+    assert variants[3][1].enac.eps_kl == 0.05 and variants[3][1].reward.x_small == 0.001
+    assert variants[3][1].enac.post_step_decay == 0.5 and variants[3][1].gait == cfg.gait
+    ep = _fake_episode_cls()()
+    tr = train.Trainer(cfg, ep)
+    seeds = [0, 0, 5, 5]
+    members = [(v, train.hyper(vc)) for v, vc in variants]
+    update, evaluate, ts = compare.vmapped_seeds(tr, seeds, hypers=[h for _, h in members])
+    ts, m = update(ts)
+    ts, m = update(ts)
+    thetas = []
+    for i, (seed, (_, vc)) in enumerate(zip(seeds, variants)):
+        own = train.Trainer(vc, ep)                 # the variant's config, its own program
+        s = own.init_state().replace(key=jax.random.PRNGKey(seed))
+        s, _ = own.update(s)
+        s, mi = own.update(s)
+        np.testing.assert_allclose(np.asarray(ts.theta[i]), np.asarray(s.theta), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(float(m["ret"][i]), float(mi["ret"]), rtol=1e-5)
+        thetas.append(np.asarray(s.theta))
+    # same seed, other numbers: the variants are really different runs
+    assert not np.allclose(thetas[0], thetas[2]) and not np.allclose(thetas[0], thetas[1])
+    # the study's driver: curves labelled by variant, one table row per variant
+    c2 = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, updates=1))
+    curves = compare._run_vmapped(tr, "enac", "fuzzy", seeds, c2, eval_every=1, members=members)
+    assert [c["variant"] for c in curves] == [v for v, _ in variants]
+    res = {"ctc_only": {"zmp_rms_mm": 40.0}, "target_zmp_rms_mm": 20.0,
+           "budget": {"updates": 1, "rollouts_per_update": 8}, "curves": curves}
+    rows = compare.summary_table(res)
+    assert [r["variant"] for r in rows] == [v for v, _ in variants] and all(r["seeds"] == 1 for r in rows)
+    assert "| enac | fuzzy | enac.eps_kl=0.05,reward.x_small=0.001 | " in compare.summary_markdown(res)
+
+
+def test_grid_errors_name_the_key(tmp_path):
+    with pytest.raises(config.ConfigError, match=r"--grid actor\.layout: not a sweepable number"):
+        compare.grid_variants(_cfg(), {"actor.layout": [1.0]})
+    with pytest.raises(config.ConfigError, match=r"--grid 'enac.eps_kl=a,b'"):
+        compare.parse_grid(["enac.eps_kl=a,b"])
+    with pytest.raises(config.ConfigError, match=r"enac\.eps_kl"):      # the config's own range check
+        compare.run_compare(_cfg(), tmp_path / "g", grid={"enac.eps_kl": [-1.0]}, progress=False)
+    assert not (tmp_path / "g").exists()

@@ -215,7 +215,7 @@ def _sweep(tr):
         res[f"{name}_specs_ok"] &= all(x.sharding.spec == P("seeds") and x.sharding.mesh == mesh
                                        for x in leaves)
         if name == "s2":            # the σ = 0 evaluation sweep (one more compile: once)
-            st, fell = evaluate(ts.theta)
+            st, fell = evaluate(ts.theta, ts.hp)
             res[f"{name}_eval_ret"] = np.asarray(st.ret)
         if one:                     # the seed-by-seed reference
             for i, seed in enumerate(seeds):
