@@ -176,7 +176,9 @@ def _add_eval(curve, update, rollouts, zmp_mm, fell):
 
 def _eval_rows(st, fell, horizon):
     """Per seed (RMS ZMP [mm], fell) from vmapped EpisodeStats of shape (S, 1)."""
-    st, fell = jax.device_get(st), np.asarray(fell)
+    from .distributed import to_host
+    st, fell = to_host((st, fell))
+    fell = np.asarray(fell)
     rows = []
     for i in range(fell.shape[0]):
         s = summarize(jax.tree_util.tree_map(lambda x: x[i], st), fell[i], horizon)
@@ -187,6 +189,7 @@ def _eval_rows(st, fell, horizon):
 def _run_vmapped(tr, learner, pol, seeds, cfg, eval_every, bar=None, members=None):
     """Curves of every seed in ``seeds`` from one vmapped program (see :func:`vmapped_seeds`);
     ``members`` (optional): [(variant label, train.Hyper)] per seed, for grid variants."""
+    from .distributed import to_host
     members = [("", tr.hp)] * len(seeds) if members is None else members
     update, evaluate, ts = vmapped_seeds(tr, seeds, hypers=[h for _, h in members])
     curves = [_new_curve(learner, pol, s, tr.K, variant=v, vmapped_seeds=len(seeds))
@@ -201,7 +204,7 @@ def _run_vmapped(tr, learner, pol, seeds, cfg, eval_every, bar=None, members=Non
     for u in range(cfg.train.updates):
         t0 = time.time()
         ts, m = update(ts)
-        m = jax.device_get(m)
+        m = to_host(m)            # sharded over "seeds", which may span processes
         dt = time.time() - t0
         for i, c in enumerate(curves):
             c["rollouts"].append((u + 1) * tr.batch)
@@ -227,9 +230,16 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
     ``learners`` / ``policies`` / ``seeds`` / ``eval_every`` default to ``cfg.compare``; seeds are
     0 .. seeds-1 (the seed of the rollout keys; the initial θ of every policy is "no compensation").
     """
+    from . import distributed
     from .env import Episode
     from .evaluate import ctc_summary
     from .train import Trainer
+    # multi-process (jax.distributed): every process runs the study (its programs are
+    # collective); only process 0 writes the files and prints
+    distributed.maybe_initialize()
+    main = distributed.is_main_process()
+    progress = progress and main
+    write = _write_json if main else (lambda result, path: None)
     c = cfg.compare
     learners = tuple(learners or c.learners)
     policies = tuple(policies or c.policies)
@@ -254,7 +264,8 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
         if changed:
             raise ConfigError(f"{path}: config differs from the study's ({', '.join(changed)}); "
                               "use another --out")
-    out.mkdir(parents=True, exist_ok=True)
+    if main:
+        out.mkdir(parents=True, exist_ok=True)
     ep = Episode(cfg)     # one episode (reference, true and estimated model) for every run
     if result is None:
         ctc, _, _ = ctc_summary(cfg, Trainer(cfg, ep))
@@ -283,7 +294,7 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
             cs = _run_vmapped(tr, learner, pol, [s for _, s in ms], cfg, eval_every, bar,
                               members=[var for var, _ in ms])
             result["curves"].extend(cs)
-            _write_json(result, path)
+            write(result, path)
             del tr
             if progress:
                 for c in cs:
@@ -329,12 +340,14 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
                                 eval=f"{curve['eval_zmp_rms_mm'][-1]:.1f}mm")
         curve["seconds"] = time.time() - t_run
         result["curves"].append(curve)
-        _write_json(result, path)     # after every finished run: a killed study keeps it
+        write(result, path)           # after every finished run: a killed study keeps it
         if progress:
             print(f"{_name(curve)}: σ=0 RMS ZMP {curve['eval_zmp_rms_mm'][0]:.1f} -> "
                   f"{curve['eval_zmp_rms_mm'][-1]:.1f} mm, {curve['seconds']:.0f} s", file=sys.stderr)
     if bar is not None:
         bar.close()
+    if not main:
+        return result
     _write_json(result, path)
     (out / "compare.md").write_text(summary_markdown(result))
     try:

@@ -50,6 +50,7 @@ from collections.abc import Callable, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec as P
 
 from .config import ConfigError
@@ -129,6 +130,19 @@ def maybe_initialize(source=None, **kwargs) -> bool:
 def is_main_process() -> bool:
     """True in process 0 (the one that writes metrics, logs and shared files)."""
     return jax.process_index() == 0
+
+
+def to_host(tree):
+    """``jax.device_get`` that also works on arrays spread over processes (a sweep's ``P("seeds")``
+    metrics when the seeds axis spans hosts): those are gathered to every process first
+    (``multihost_utils.process_allgather``, a collective: every process must call this).  Arrays
+    this process holds in full, replicated ones included, are read locally."""
+    def get(x):
+        if isinstance(x, jax.Array) and not x.is_fully_addressable and not x.is_fully_replicated:
+            from jax.experimental import multihost_utils
+            return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+        return jax.device_get(x)
+    return jax.tree_util.tree_map(get, tree)
 
 
 # --------------------------------------------------------------------------- mesh and shardings

@@ -361,8 +361,10 @@ def _save(mgr, ts: TrainState, step: int) -> bool:
 
 def _checksum(ts) -> str:
     """sha256 over every leaf of a (host) TrainState, in pytree leaf order: index, dtype, shape
-    and the raw bytes of each leaf."""
+    and the raw bytes of each leaf; ``hp`` (not checkpointed) is left out."""
     import hashlib
+    if isinstance(ts, TrainState):
+        ts = ts.replace(hp=None)
     h = hashlib.sha256()
     for i, x in enumerate(jax.tree_util.tree_leaves(ts)):
         x = np.ascontiguousarray(np.asarray(x))
@@ -597,4 +599,5 @@ def resume_config_check(run: Path, cfg: Config, force: bool) -> Config:
     return cfg
 
 
-__all__ = ["Trainer", "TrainState", "train", "load_run", "restore_state", "to_dict"]
+__all__ = ["Trainer", "TrainState", "Hyper", "HYPER_KEYS", "hyper", "train", "load_run", "restore_state",
+           "to_dict"]

@@ -291,6 +291,16 @@ def worker_multiprocess(out_path):
     tr = _trainer(OVR)
     _, r = _run_updates(tr)
     res.update(r)
+    # compare's vmapped study driver over both processes: 4 seeds on the (4 × 1) sweep mesh, each
+    # process holds 2 seeds' rows of every metric, gathered by distributed.to_host
+    import dataclasses
+
+    from enac_jax import compare
+    c2 = dataclasses.replace(tr.cfg, train=dataclasses.replace(tr.cfg.train, updates=2))
+    curves = compare._run_vmapped(tr, "enac", "fuzzy", SWEEP_SEEDS["s4"], c2, eval_every=2)
+    res.update(cmp_ret=np.array([c["return"] for c in curves]),
+               cmp_eval=np.array([c["eval_zmp_rms_mm"] for c in curves]),
+               cmp_seeds=np.array([c["seed"] for c in curves]))
     np.savez(out_path, **{k: np.asarray(v) for k, v in res.items()})
     jax.distributed.shutdown()
 
@@ -504,6 +514,19 @@ def test_seeds_mesh_axis_sweep_equals_seed_by_seed(runs):
         # the seeds learned different θ, and θ moved (the test can tell a seed from another)
         th = r1[f"{name}_ref_theta1_0"], r1[f"{name}_ref_theta1_1"]
         assert float(np.max(np.abs(th[0] - th[1]))) > 1e-3 and float(np.max(np.abs(th[0]))) > 1e-3
+
+
+def test_compare_sweep_driver_across_two_processes(runs):
+    """compare._run_vmapped in two jax.distributed processes (4 seeds over 2 × 2 devices, the
+    metrics of seeds 0-1 on process 0 and 2-3 on process 1): both processes get every seed's
+    curve, and the returns equal the 4-device one-process sweep's."""
+    p0, p1, r4 = runs["p0"], runs["p1"], runs["d4"]
+    assert list(p0["cmp_seeds"]) == SWEEP_SEEDS["s4"] == list(p1["cmp_seeds"])
+    np.testing.assert_array_equal(p0["cmp_ret"], p1["cmp_ret"])
+    np.testing.assert_array_equal(p0["cmp_eval"], p1["cmp_eval"])
+    assert p0["cmp_eval"].shape == (4, 2) and np.all(np.isfinite(p0["cmp_eval"]))
+    for u in range(2):
+        _close(p0["cmp_ret"][:, u], r4[f"s4_ret{u}"])
 
 
 def test_sweep_mesh_sizes():
