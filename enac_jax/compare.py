@@ -24,6 +24,9 @@ grid).  The variants differ only in numbers the Trainer takes as values (``Train
 they share the compiled programs of their learner × policy, and with ``vmap_seeds`` all variants
 × seeds of a learner × policy run as ONE program.
 
+In a multi-process run (``jax.distributed``, the standard environment variables) every process
+runs the study, whose programs are collective; process 0 alone writes and prints.
+
 Outputs in ``--out``: ``compare.json`` (rewritten after every finished run, so a killed study
 keeps its finished curves; ``resume=True`` skips the (learner, policy, seed) entries already in it),
 ``compare.png`` (mean and min–max over seeds against rollouts, CTC-alone line) and ``compare.md``
