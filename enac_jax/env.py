@@ -65,6 +65,19 @@ def _zeros_stats(dtype):
     return EpisodeStats(n=z, sx2=z, sy2=z, max_x=z, max_y=z, inside=z, qerr2=z, verr2=z, ret=z, sig=z)
 
 
+def _accumulate(st: EpisodeStats, out: dict, sigma) -> EpisodeStats:
+    """The episode's running statistics after one control step's outputs ``out`` (Episode.step)."""
+    dz = out["dzmp"]
+    lf = out["live"].astype(jnp.float32)
+    return EpisodeStats(
+        n=st.n + lf, sx2=st.sx2 + lf * dz[0] ** 2, sy2=st.sy2 + lf * dz[1] ** 2,
+        max_x=jnp.maximum(st.max_x, jnp.abs(dz[0])), max_y=jnp.maximum(st.max_y, jnp.abs(dz[1])),
+        inside=st.inside + out["inside"].astype(jnp.float32),
+        qerr2=st.qerr2 + lf * jnp.mean(out["qerr_leg"] ** 2),
+        verr2=st.verr2 + lf * jnp.mean(out["verr_leg"] ** 2),
+        ret=st.ret + out["r"], sig=st.sig + lf * sigma)
+
+
 class Episode:
     def __init__(self, cfg: Config, reference=None):
         self.cfg = cfg
@@ -322,15 +335,7 @@ class Episode:
             w = jnp.where(was_live, disc, 0.0)
             psi = psi + w * g
             R = R + jnp.where(live, disc * out["r"], 0.0)
-            dz = out["dzmp"]
-            lf = live.astype(jnp.float32)
-            st = EpisodeStats(
-                n=st.n + lf, sx2=st.sx2 + lf * dz[0] ** 2, sy2=st.sy2 + lf * dz[1] ** 2,
-                max_x=jnp.maximum(st.max_x, jnp.abs(dz[0])), max_y=jnp.maximum(st.max_y, jnp.abs(dz[1])),
-                inside=st.inside + out["inside"].astype(jnp.float32),
-                qerr2=st.qerr2 + lf * jnp.mean(out["qerr_leg"] ** 2),
-                verr2=st.verr2 + lf * jnp.mean(out["verr_leg"] ** 2),
-                ret=st.ret + out["r"], sig=st.sig + lf * sigma)
+            st = _accumulate(st, out, sigma)
             rec = out if record else None
             return (s, psi, R, st, disc * gamma, u), rec
 

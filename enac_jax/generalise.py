@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .config import Config, ConfigError
-from .env import EpisodeStats, _zeros_stats, summarize
+from .env import _accumulate, _zeros_stats, summarize
 
 CONDITIONS = ("nominal", "init", "model", "push", "gait", "ten_steps")
 _TABLES = ("_q0", "_dq0", "_ddq0", "_F0", "_contact", "_phase")
@@ -84,18 +84,7 @@ class _Runner:
                     mu = jnp.where(use_actor, act(theta, s.dzmp, s.k), 0.0)
                     u = jnp.where(decide, mu, u_prev)
                     s, out = e.step(s, u, reward_fn)
-                    live = out["live"]
-                    dz = out["dzmp"]
-                    lf = live.astype(jnp.float32)
-                    st = EpisodeStats(
-                        n=st.n + lf, sx2=st.sx2 + lf * dz[0] ** 2, sy2=st.sy2 + lf * dz[1] ** 2,
-                        max_x=jnp.maximum(st.max_x, jnp.abs(dz[0])),
-                        max_y=jnp.maximum(st.max_y, jnp.abs(dz[1])),
-                        inside=st.inside + out["inside"].astype(jnp.float32),
-                        qerr2=st.qerr2 + lf * jnp.mean(out["qerr_leg"] ** 2),
-                        verr2=st.verr2 + lf * jnp.mean(out["verr_leg"] ** 2),
-                        ret=st.ret + out["r"], sig=st.sig)
-                    return (s, st, u), None
+                    return (s, _accumulate(st, out, 0.0), u), None
 
                 init = (s0, _zeros_stats(jnp.float32), u0)
                 (s, st, u), _ = jax.lax.scan(body, init, None, length=horizon)
