@@ -2,7 +2,7 @@
 
 * A persistent XLA compilation cache, so that a second run of the same config loads its compiled
   programs instead of compiling them again (H100, ``configs/gpu.yaml``: time to the learning
-  target 59 s cold, 16 s warm; RESULTS §5d). Directory: ``$ENAC_JAX_CACHE_DIR``, else
+  target 59 s cold, 16 s warm; RESULTS §5d, measured with autotune level 0). Directory: ``$ENAC_JAX_CACHE_DIR``, else
   ``$XDG_CACHE_HOME/enac-jax/xla``, else ``~/.cache/enac-jax/xla``; ``ENAC_JAX_CACHE_DIR=""``
   turns it off. A cache directory already configured (``JAX_COMPILATION_CACHE_DIR``, or
   ``jax.config`` in the calling process) wins.
