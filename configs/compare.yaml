@@ -22,6 +22,7 @@ train:
   updates: 20
   checkpoint_every: 10
 compare:
+  # grid: ["enac.eps_kl=0.1,0.5", "policy.sigma_scale=0.5,1"]   # config variants (as --grid)
   learners: [enac, reinforce, pi2, pi2cma, cmaes]
   policies: [fuzzy, rbf]
   seeds: 5

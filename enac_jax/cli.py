@@ -53,7 +53,7 @@ def _parser():
     c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     c.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
                    help="config variants (product over repeated --grid), e.g. "
-                        "enac.eps_kl=0.05,0.1; keys: train.HYPER_KEYS")
+                        "enac.eps_kl=0.05,0.1; keys: train.HYPER_KEYS (default: compare.grid)")
     gz = sub.add_parser("generalise", help="σ=0 learned policy vs CTC alone on unseen conditions")
     gz.add_argument("--run", required=True)
     gz.add_argument("--out", default=None, help="JSON file (default RUN/generalise.json; .md beside)")
@@ -172,7 +172,7 @@ def _dispatch(args) -> int:
         run_compare(cfg, Path(args.out), learners=split(args.learners),
                     policies=split(args.policies), seeds=args.seeds, eval_every=args.eval_every,
                     progress=not args.no_progress, resume=args.resume, vmap_seeds=args.vmap_seeds,
-                    grid=parse_grid(args.grid))
+                    grid=parse_grid(args.grid) if args.grid else None)
         return 0
     if args.cmd == "generalise":
         from .generalise import main as generalise_main

@@ -79,9 +79,9 @@ def grid_variants(cfg: Config, grid: dict | None) -> list[tuple[str, Config]]:
         return [("", cfg)]
     for k, vs in grid.items():
         if k not in HYPER_KEYS:
-            raise ConfigError(f"--grid {k}: not a sweepable number; one of {', '.join(HYPER_KEYS)}")
+            raise ConfigError(f"grid {k}: not a sweepable number; one of {', '.join(HYPER_KEYS)}")
         if not vs:
-            raise ConfigError(f"--grid {k}: no values")
+            raise ConfigError(f"grid {k}: no values")
     keys = sorted(grid)
     base = to_dict(cfg)
     out = []
@@ -91,9 +91,9 @@ def grid_variants(cfg: Config, grid: dict | None) -> list[tuple[str, Config]]:
     return out
 
 
-def parse_grid(items) -> dict:
-    """``["KEY=v1,v2", …]`` (the CLI's ``--grid``) → {key: [float, …]}; a bad item is a
-    ConfigError naming it."""
+def parse_grid(items, where: str = "--grid") -> dict:
+    """``["KEY=v1,v2", …]`` (the CLI's ``--grid``, or ``compare.grid``: ``where``) → {key: [float,
+    …]}; a bad item is a ConfigError naming it."""
     grid = {}
     for it in items or ():
         k, sep, vs = it.partition("=")
@@ -102,7 +102,7 @@ def parse_grid(items) -> dict:
                 raise ValueError
             grid[k.strip()] = [float(v) for v in vs.split(",")]
         except ValueError:
-            raise ConfigError(f"--grid {it!r}: expected KEY=v1,v2,… with numbers") from None
+            raise ConfigError(f"{where} {it!r}: expected KEY=v1,v2,… with numbers") from None
     return grid
 
 
@@ -230,7 +230,8 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
                 vmap_seeds: bool = False, grid: dict | None = None) -> dict:
     """Run the study into ``out`` (see the module docstring); returns the result dict.
 
-    ``learners`` / ``policies`` / ``seeds`` / ``eval_every`` default to ``cfg.compare``; seeds are
+    ``learners`` / ``policies`` / ``seeds`` / ``eval_every`` / ``grid`` ({key: [values]}, see
+    :func:`parse_grid`) default to ``cfg.compare``; seeds are
     0 .. seeds-1 (the seed of the rollout keys; the initial θ of every policy is "no compensation").
     """
     from . import distributed
@@ -251,6 +252,7 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
     # validate names with the config's own checks (one-line ConfigError naming the key)
     from_dict({"compare": {"learners": list(learners), "policies": list(policies)}})
     from .train import hyper
+    grid = parse_grid(c.grid, "compare.grid") if grid is None else grid
     variants = [(v, hyper(vc)) for v, vc in grid_variants(cfg, grid)]
     out = Path(out)
     path = out / "compare.json"

@@ -223,6 +223,9 @@ class CompareConfig:
     policies: tuple[str, ...] = ("fuzzy", "rbf")
     seeds: int = f(5, lo=1, hi=1000)
     eval_every: int = f(5, lo=1)                    # updates between σ = 0 evaluations
+    # config variants, items "KEY=v1,v2,…" as for `compare --grid` (a YAML list; the product of
+    # the items; keys from enac_jax.train.HYPER_KEYS); empty: the config alone
+    grid: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

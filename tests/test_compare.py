@@ -287,10 +287,18 @@ def test_grid_variants_in_one_vmapped_program_equal_their_own_configs():
 
 
 def test_grid_errors_name_the_key(tmp_path):
-    with pytest.raises(config.ConfigError, match=r"--grid actor\.layout: not a sweepable number"):
+    with pytest.raises(config.ConfigError, match=r"grid actor\.layout: not a sweepable number"):
         compare.grid_variants(_cfg(), {"actor.layout": [1.0]})
     with pytest.raises(config.ConfigError, match=r"--grid 'enac.eps_kl=a,b'"):
         compare.parse_grid(["enac.eps_kl=a,b"])
     with pytest.raises(config.ConfigError, match=r"enac\.eps_kl"):      # the config's own range check
         compare.run_compare(_cfg(), tmp_path / "g", grid={"enac.eps_kl": [-1.0]}, progress=False)
     assert not (tmp_path / "g").exists()
+    # the config's own grid (compare.grid, YAML list of the same items) when none is passed
+    with pytest.raises(config.ConfigError, match=r"enac\.eps_kl"):
+        compare.run_compare(_cfg("compare.grid=[enac.eps_kl=-1]"), tmp_path / "h", progress=False)
+    with pytest.raises(config.ConfigError, match=r"compare\.grid 'x'"):
+        compare.run_compare(_cfg("compare.grid=[x]"), tmp_path / "h", progress=False)
+    assert not (tmp_path / "h").exists()
+    assert compare.parse_grid(_cfg("compare.grid=['enac.eps_kl=0.1,0.5']").compare.grid) == \
+        {"enac.eps_kl": [0.1, 0.5]}
