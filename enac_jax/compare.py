@@ -46,6 +46,7 @@ import jax
 import numpy as np
 
 from .config import Config, ConfigError, from_dict, to_dict
+from .distributed import to_host
 from .env import summarize
 
 
@@ -179,7 +180,6 @@ def _add_eval(curve, update, rollouts, zmp_mm, fell):
 
 def _eval_rows(st, fell, horizon):
     """Per seed (RMS ZMP [mm], fell) from vmapped EpisodeStats of shape (S, 1)."""
-    from .distributed import to_host
     st, fell = to_host((st, fell))
     fell = np.asarray(fell)
     rows = []
@@ -192,7 +192,6 @@ def _eval_rows(st, fell, horizon):
 def _run_vmapped(tr, learner, pol, seeds, cfg, eval_every, bar=None, members=None):
     """Curves of every seed in ``seeds`` from one vmapped program (see :func:`vmapped_seeds`);
     ``members`` (optional): [(variant label, train.Hyper)] per seed, for grid variants."""
-    from .distributed import to_host
     members = [("", tr.hp)] * len(seeds) if members is None else members
     update, evaluate, ts = vmapped_seeds(tr, seeds, hypers=[h for _, h in members])
     curves = [_new_curve(learner, pol, s, tr.K, variant=v, vmapped_seeds=len(seeds))
@@ -237,7 +236,7 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
     from . import distributed
     from .env import Episode
     from .evaluate import ctc_summary
-    from .train import Trainer
+    from .train import Trainer, hyper
     # multi-process (jax.distributed): every process runs the study (its programs are
     # collective); only process 0 writes the files and prints
     distributed.maybe_initialize()
@@ -251,7 +250,6 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
     eval_every = int(eval_every or c.eval_every)
     # validate names with the config's own checks (one-line ConfigError naming the key)
     from_dict({"compare": {"learners": list(learners), "policies": list(policies)}})
-    from .train import hyper
     grid = parse_grid(c.grid, "compare.grid") if grid is None else grid
     variants = [(v, hyper(vc)) for v, vc in grid_variants(cfg, grid)]
     out = Path(out)
@@ -510,7 +508,8 @@ def _figure(result, path):
             y = np.array([[np.nan if v is None else v for v in c[yk][:n]] for c in cs], float)
             with np.errstate(all="ignore"), warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)   # all-NaN columns: a gap
-                line, = ax.plot(x, np.nanmean(y, 0), ls, label=f"{l} / {p}" + (f" / {var}" if var else "") + f" (n={len(cs)})")
+                label = f"{l} / {p}" + (f" / {var}" if var else "") + f" (n={len(cs)})"
+                line, = ax.plot(x, np.nanmean(y, 0), ls, label=label)
                 ax.fill_between(x, np.nanmin(y, 0), np.nanmax(y, 0), alpha=0.15,
                                 color=line.get_color())
     for ax, title in ((axes[0], "training batch"), (axes[1], "σ = 0 evaluation")):
@@ -526,5 +525,5 @@ def _figure(result, path):
     plt.close(fig)
 
 
-__all__ = ["run_compare", "grid_variants", "parse_grid", "rollouts_to_target", "summary_table", "summary_markdown",
-           "enac_reinforce_ratio"]
+__all__ = ["run_compare", "grid_variants", "parse_grid", "rollouts_to_target", "summary_table",
+           "summary_markdown", "enac_reinforce_ratio"]

@@ -2,10 +2,10 @@
 
 * A persistent XLA compilation cache, so that a second run of the same config loads its compiled
   programs instead of compiling them again (H100, ``configs/gpu.yaml``: time to the learning
-  target 59 s cold, 16 s warm; RESULTS §5d, measured with autotune level 0). Directory: ``$ENAC_JAX_CACHE_DIR``, else
-  ``$XDG_CACHE_HOME/enac-jax/xla``, else ``~/.cache/enac-jax/xla``; ``ENAC_JAX_CACHE_DIR=""``
-  turns it off. A cache directory already configured (``JAX_COMPILATION_CACHE_DIR``, or
-  ``jax.config`` in the calling process) wins.
+  target 59 s cold, 16 s warm; RESULTS §5d, measured with autotune level 0). Directory:
+  ``$ENAC_JAX_CACHE_DIR``, else ``$XDG_CACHE_HOME/enac-jax/xla``, else ``~/.cache/enac-jax/xla``;
+  ``ENAC_JAX_CACHE_DIR=""`` turns it off. A cache directory already configured
+  (``JAX_COMPILATION_CACHE_DIR``, or ``jax.config`` in the calling process) wins.
 
 XLA_FLAGS are left as the user set them. Session 3 added ``--xla_gpu_autotune_level=0`` on GPUs for
 a shorter compile; measured like for like on one H200 (RESULTS §5e) it makes the MJX step ~20 %

@@ -48,11 +48,14 @@ def reward_params(cfg: Config) -> fuzzy.RewardParams:
                               good=r.good)
 
 
-# the config keys a sweep member may change without changing the compiled program (compare --grid)
-HYPER_KEYS = ("policy.sigma_scale", "policy.sigma_min", "enac.alpha", "enac.eps_kl", "enac.gamma",
-              "enac.ridge", "enac.gate_eps", "enac.forgetting", "enac.post_step_decay",
-              "enac.max_fall_fraction", "reward.x_small", "reward.x_medium", "reward.x_huge",
-              "reward.y_small", "reward.y_medium", "reward.y_huge", "reward.good")
+# scalar numbers of Hyper: the field is the name after the dot
+_HYPER_SCALARS = ("policy.sigma_scale", "policy.sigma_min", "enac.alpha", "enac.eps_kl",
+                  "enac.gamma", "enac.ridge", "enac.gate_eps", "enac.forgetting",
+                  "enac.post_step_decay", "enac.max_fall_fraction")
+# the config keys a sweep member may change without changing the compiled program (compare --grid);
+# the reward ones are those reward_params reads
+HYPER_KEYS = _HYPER_SCALARS + tuple(f"reward.{k}" for k in ("x_small", "x_medium", "x_huge",
+                                                             "y_small", "y_medium", "y_huge", "good"))
 
 
 @struct.dataclass
@@ -78,12 +81,11 @@ class Hyper:
 
 def hyper(cfg: Config) -> Hyper:
     f = lambda x: jnp.asarray(0.0 if x is None else x, jnp.float32)
-    e, pc = cfg.enac, cfg.policy
-    return Hyper(reward=jax.tree_util.tree_map(f, reward_params(cfg)),
-                 sigma_scale=f(pc.sigma_scale), sigma_min=f(pc.sigma_min), alpha=f(e.alpha),
-                 eps_kl=f(e.eps_kl), gamma=f(e.gamma), ridge=f(e.ridge), gate_eps=f(e.gate_eps),
-                 forgetting=f(e.forgetting), post_step_decay=f(e.post_step_decay),
-                 max_fall_fraction=f(e.max_fall_fraction))
+    scalars = {}
+    for key in _HYPER_SCALARS:
+        section, name = key.split(".")
+        scalars[name] = f(getattr(getattr(cfg, section), name))
+    return Hyper(reward=jax.tree_util.tree_map(f, reward_params(cfg)), **scalars)
 
 
 def build_actor(cfg: Config):
@@ -599,5 +601,5 @@ def resume_config_check(run: Path, cfg: Config, force: bool) -> Config:
     return cfg
 
 
-__all__ = ["Trainer", "TrainState", "Hyper", "HYPER_KEYS", "hyper", "train", "load_run", "restore_state",
-           "to_dict"]
+__all__ = ["Trainer", "TrainState", "Hyper", "HYPER_KEYS", "hyper", "train", "load_run",
+           "restore_state", "to_dict"]
