@@ -13,7 +13,7 @@ import jax
 
 def main(argv=None):
     from enac_jax import config
-    from enac_jax.evaluate import ctc_summary
+    from enac_jax.run.evaluate import ctc_summary
     ap = argparse.ArgumentParser()
     ap.add_argument("--config", default="configs/quick.yaml")
     ap.add_argument("--forms", default="hybrid,projected,paper")

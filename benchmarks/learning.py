@@ -71,7 +71,7 @@ def main(argv=None) -> int:
     import numpy as np
 
     from enac_jax.config import ConfigError, load
-    from enac_jax.train import Trainer, _to_py
+    from enac_jax.run.trainer import Trainer, _to_py
 
     try:
         cfg = load(a.config, a.overrides + ["train.probe=true"])
@@ -83,7 +83,7 @@ def main(argv=None) -> int:
               "initial condition)", file=sys.stderr)
         return 2
     max_updates = a.max_updates or cfg.train.updates
-    from enac_jax.evaluate import ctc_summary
+    from enac_jax.run.evaluate import ctc_summary
     tc = time.perf_counter()
     ctc_s, _, _ = ctc_summary(cfg)
     ctc, ctc_fell = ctc_s["zmp_rms_mm"], int(ctc_s["fell"])

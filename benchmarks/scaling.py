@@ -66,7 +66,7 @@ def _synthetic_episode():
     import jax
     import jax.numpy as jnp
 
-    from enac_jax.env import EpisodeStats
+    from enac_jax.biped.episode import EpisodeStats
 
     class SyntheticEpisode:
         """The rollout signature of env.Episode; ψ, R from the key and θ (no physics)."""
@@ -94,7 +94,7 @@ def _serial_time(K, batch, cfg, reps=20):
     import jax
     import jax.numpy as jnp
 
-    from enac_jax import enac
+    from enac_jax.learn import enac
     e = cfg.enac
     opt = enac.make_optimizer(mode=e.step, alpha=e.alpha, eps_kl=e.eps_kl, max_norm=e.max_norm or None,
                               schedule={"kind": "exponential", "decay": 0.98} if e.step == "schedule" else None)
@@ -122,7 +122,8 @@ def child(args):
     import jax
     import numpy as np
 
-    from enac_jax import config, train
+    from enac_jax import config
+    from enac_jax.run import trainer as train
     over = list(args.set) + [f"enac.batch_size={args.batch}", "enac.mode=batched"]
     cfg = config.load(config.resolve_path(args.config), over)
     ep = _synthetic_episode() if args.episode == "synthetic" else None
@@ -159,7 +160,8 @@ def _sweep(tr, args):
     import jax
     import numpy as np
 
-    from enac_jax import compare, distributed
+    from enac_jax.studies import compare
+    from enac_jax import distributed
     D = jax.device_count()
     g = distributed.sweep_axis_size(args.seeds, D)
     if jax.default_backend() == "cpu" and D > 1 and args.seeds // g > 1:

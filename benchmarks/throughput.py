@@ -9,7 +9,7 @@
 
 Every JAX variant is one jitted function: ``jax.lax.scan`` over ``steps`` control steps of a
 ``jax.vmap``-ed step over ``B`` environments, all on the same MJX model of MEXONE built by
-``enac_jax.env.Episode`` from the config (solver iterations, line-search iterations, joint limits
+``enac_jax.biped.episode.Episode`` from the config (solver iterations, line-search iterations, joint limits
 off, physics substeps per control step). Per (variant, batch): lower + compile time (reported
 separately), one warm-up call, then ``--repeats`` timed calls with ``jax.block_until_ready``;
 the rate is B × steps / median wall time. Variants:
@@ -109,8 +109,8 @@ def parse_args(argv=None) -> argparse.Namespace:
 def build(config: str = "configs/quick.yaml", overrides=()):
     """(cfg, Episode, Trainer) for the config; ConfigError on bad input."""
     from enac_jax.config import ConfigError, load, resolve_path
-    from enac_jax.env import Episode
-    from enac_jax.train import Trainer
+    from enac_jax.biped.episode import Episode
+    from enac_jax.run.trainer import Trainer
     path = Path(config)
     if not path.exists() and (REPO / config).exists():
         path = REPO / config
@@ -370,8 +370,8 @@ def bench_jax(ep, tr, batches, steps: int, variants, repeats: int = 3, on_row=No
         fns["ctc"] = make_rollout(ep, tr, steps, "ctc")
     if "full_projector" in variants:
         import dataclasses
-        from enac_jax.env import Episode
-        from enac_jax.train import Trainer
+        from enac_jax.biped.episode import Episode
+        from enac_jax.run.trainer import Trainer
         c = ep.cfg
         c2 = dataclasses.replace(c, controller=dataclasses.replace(c.controller, closed_form=False))
         ep2 = Episode(c2, reference=ep.ref)

@@ -92,7 +92,7 @@ def main(argv=None) -> int:
         return 0
     args = _parser().parse_args(argv)
     from .config import ConfigError
-    from .robot import RobotError
+    from .biped.robot import RobotError
     try:
         return _dispatch(args)
     except (ConfigError, RobotError) as e:
@@ -115,7 +115,7 @@ def _load_cfg(path, overrides):
 
 def _dispatch(args) -> int:
     if args.cmd == "train":
-        from .train import resume_config_check, train
+        from .run.trainer import resume_config_check, train
         if args.resume:
             run = Path(args.resume)
             from .config import ConfigError
@@ -133,8 +133,8 @@ def _dispatch(args) -> int:
         return 0
     if args.cmd == "eval":
         if args.run and args.controller != "ctc":
-            from .evaluate import evaluate_run
-            from .train import load_run
+            from .run.evaluate import evaluate_run
+            from .run.trainer import load_run
             cfg, tr, ts = load_run(args.run)
             print(json.dumps(evaluate_run(cfg, tr, ts, heldout_model=not args.no_heldout_model), indent=1))
             return 0
@@ -142,14 +142,14 @@ def _dispatch(args) -> int:
         if not args.config:
             raise ConfigError("eval: give --run DIR, or --config FILE --controller ctc")
         cfg = _load_cfg(args.config, args.overrides)
-        from .evaluate import ctc_summary
+        from .run.evaluate import ctc_summary
         s, traj, tr = ctc_summary(cfg)
         if args.out:
             _ctc_figures(Path(args.out), traj, tr)
         print(json.dumps(s, indent=1))
         return 0
     if args.cmd == "plot":
-        from .plots import plot_run
+        from .report.figures import plot_run
         from .config import ConfigError
         run = Path(args.run)
         if not (run / "metrics.jsonl").exists():
@@ -162,7 +162,7 @@ def _dispatch(args) -> int:
     if args.cmd == "render":
         return _render(args)
     if args.cmd == "compare":
-        from .compare import parse_grid, run_compare
+        from .studies.compare import parse_grid, run_compare
         from .config import ConfigError
         cfg = _load_cfg(args.config, args.overrides)
         split = lambda v: tuple(x.strip() for x in v.split(",") if x.strip()) if v else None
@@ -175,14 +175,14 @@ def _dispatch(args) -> int:
                     grid=parse_grid(args.grid) if args.grid else None)
         return 0
     if args.cmd == "generalise":
-        from .generalise import main as generalise_main
+        from .studies.generalise import main as generalise_main
         return generalise_main(args)
     return 2
 
 
 def _ctc_figures(out: Path, traj, tr):
     import numpy as np
-    from .plots import plot_run
+    from .report.figures import plot_run
     out.mkdir(parents=True, exist_ok=True)
     keep = ("dzmp", "qerr_pos", "qerr_comp", "verr_comp", "tau_comp", "phase", "live", "F")
     np.savez(out / "traces_first.npz", dt=tr.ep.ref.dt, **{k: traj[k] for k in keep})
@@ -193,10 +193,10 @@ def _ctc_figures(out: Path, traj, tr):
 def _gait(args) -> int:
     import numpy as np
     from .config import resolve_path
-    from .gait import build_reference
-    from .plots import plot_reference
-    from .robot import load_model, robot_spec
-    from .zmp import support_polygon_margin
+    from .biped.gait import build_reference
+    from .report.figures import plot_reference
+    from .biped.robot import load_model, robot_spec
+    from .biped.zmp import support_polygon_margin
     cfg = _load_cfg(args.config, args.overrides)
     m = load_model(resolve_path(cfg.model.path))
     spec = robot_spec(m, cfg.model.compensation_joints, source=cfg.model.path)
@@ -232,7 +232,7 @@ def _render(args) -> int:
     try:
         import mujoco
         os.environ.setdefault("MUJOCO_GL", backend)
-        from .train import load_run
+        from .run.trainer import load_run
         cfg, tr, ts = load_run(run)
         renderer = mujoco.Renderer(tr.ep.mj_model, 240, 320)
     except Exception as e:  # no EGL / OSMesa

@@ -134,8 +134,8 @@ class FallConfig:
 
 @dataclass(frozen=True)
 class ActorConfig:
-    # policy representation: "fuzzy" (the paper's five-layer fuzzy ACTOR, enac_jax.fuzzy) or "rbf"
-    # (normalised Gaussian RBF network, enac_jax.baselines.rbf: same inputs, same input scaling,
+    # policy representation: "fuzzy" (the paper's five-layer fuzzy ACTOR, enac_jax.learn.fuzzy) or "rbf"
+    # (normalised Gaussian RBF network, enac_jax.learn.baselines.rbf: same inputs, same input scaling,
     # comparable parameter count -- 170 for layout "full", 70 (2 synergies) for layout "paper")
     kind: Literal["fuzzy", "rbf"] = "fuzzy"
     layout: Literal["full", "paper"] = "full"
@@ -204,7 +204,7 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class BaselinesConfig:
-    """Hyper-parameters of the other learners (enac_jax.baselines), same rollouts as ENAC."""
+    """Hyper-parameters of the other learners (enac_jax.learn.baselines), same rollouts as ENAC."""
     alpha: float = f(0.05, lo=0.0, lo_open=True)    # REINFORCE normalised step
     sigma0: float = f(0.3, lo=0.0, lo_open=True)    # PI² / CMA-ES parameter-space exploration
     h: float = f(10.0, lo=0.0, lo_open=True)        # PI² eliteness
@@ -224,7 +224,7 @@ class CompareConfig:
     seeds: int = f(5, lo=1, hi=1000)
     eval_every: int = f(5, lo=1)                    # updates between σ = 0 evaluations
     # config variants, items "KEY=v1,v2,…" as for `compare --grid` (a YAML list; the product of
-    # the items; keys from enac_jax.train.HYPER_KEYS); empty: the config alone
+    # the items; keys from enac_jax.run.trainer.HYPER_KEYS); empty: the config alone
     grid: tuple[str, ...] = ()
 
 

@@ -18,10 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from enac_jax import fuzzy
-from enac_jax.baselines import LEARNERS, get_learner, reinforce_gradient, resolve_cfg
-from enac_jax.baselines.pi2 import pi2_weights
-from enac_jax.baselines.rbf import expected_rbf_param_count, rbf_init
+from enac_jax.learn import fuzzy
+from enac_jax.learn.baselines import LEARNERS, get_learner, reinforce_gradient, resolve_cfg
+from enac_jax.learn.baselines.pi2 import pi2_weights
+from enac_jax.learn.baselines.rbf import expected_rbf_param_count, rbf_init
 
 # ------------------------------------------------------------------------------- action space
 D_ACT = 3
@@ -279,7 +279,7 @@ def test_cmaes_population_size_must_match():
     with pytest.raises(ValueError, match="population_size=10"):
         L.sample(st, jax.random.PRNGKey(0), 7)
     assert st.population_size == 10
-    from enac_jax.baselines.cmaes import default_population_size
+    from enac_jax.learn.baselines.cmaes import default_population_size
     assert default_population_size(170) == 4 + int(3 * math.log(170)) == 19
 
 

@@ -148,7 +148,7 @@ def test_mujoco_c_controller_matches_jax(setup):
     import jax.numpy as jnp
     import mujoco
     from mujoco import mjx
-    from enac_jax import controller as ctl
+    from enac_jax.biped import controller as ctl
     cfg, ep, tr, s0 = setup
     p = tp.c_payload(ep, "paper", s0)
     gains = ctl.Gains(kp=jnp.asarray(ep.gains.kp, jnp.float32), kv=jnp.asarray(ep.gains.kv, jnp.float32))

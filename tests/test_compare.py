@@ -11,8 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from enac_jax import compare, config, fuzzy, generalise, train
-from enac_jax.env import Episode
+from enac_jax.studies import compare, generalise
+from enac_jax import config
+from enac_jax.learn import fuzzy
+from enac_jax.run import trainer as train
+from enac_jax.biped.episode import Episode
 
 OVR = ["enac.batch_size=2", "train.updates=3", "train.checkpoint_every=1", "enac.eps_kl=2.0"]
 

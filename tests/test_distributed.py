@@ -33,7 +33,7 @@ def _fake_episode_cls():
     import jax
     import jax.numpy as jnp
 
-    from enac_jax.env import EpisodeStats
+    from enac_jax.biped.episode import EpisodeStats
 
     class FakeEpisode:
         """Stand-in for env.Episode with the same ``rollout`` signature and outputs."""
@@ -77,7 +77,8 @@ def _fake_episode_cls():
 
 
 def _trainer(overrides):
-    from enac_jax import config, train
+    from enac_jax import config
+    from enac_jax.run import trainer as train
     cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", overrides)
     return train.Trainer(cfg, _fake_episode_cls()())
 
@@ -114,7 +115,8 @@ def _synthetic_stats(mesh, n=16, K=12):
     import jax
     import jax.numpy as jnp
 
-    from enac_jax import distributed, enac
+    from enac_jax import distributed
+    from enac_jax.learn import enac
 
     def one(k, theta):
         psi = jax.random.normal(k, (K,)) * (1.0 + theta)
@@ -189,7 +191,7 @@ def _sweep(tr):
     import jax
     from jax.sharding import PartitionSpec as P
 
-    from enac_jax import compare
+    from enac_jax.studies import compare
     res = {}
     one = jax.device_count() == 1
     for name, seeds in {**SWEEP_SEEDS, **({} if one else SWEEP_COMPILE_ONLY)}.items():
@@ -295,7 +297,7 @@ def worker_multiprocess(out_path):
     # process holds 2 seeds' rows of every metric, gathered by distributed.to_host
     import dataclasses
 
-    from enac_jax import compare
+    from enac_jax.studies import compare
     c2 = dataclasses.replace(tr.cfg, train=dataclasses.replace(tr.cfg.train, updates=2))
     curves = compare._run_vmapped(tr, "enac", "fuzzy", SWEEP_SEEDS["s4"], c2, eval_every=2)
     res.update(cmp_ret=np.array([c["return"] for c in curves]),
@@ -380,7 +382,8 @@ def worker_train(out_path):
     name that ``Trainer(cfg)`` calls (this process only).  Writes under the run folder are logged."""
     run = Path(os.environ["ENAC_DIST_RUN"])
     writes = _watch_writes(run)
-    from enac_jax import config, train
+    from enac_jax import config
+    from enac_jax.run import trainer as train
     if os.environ.get("ENAC_DIST_TRAIN_EPISODE", "fake") == "fake":    # "mjx": the real one
         train.Episode = _train_episode_cls()
     cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", TRAIN_OVR)
@@ -620,7 +623,8 @@ def train_runs(tmp_path_factory):
 def _check_train_runs(train_runs, episode=None, rtol=2e-5, atol=1e-5):
     """The 2-process run folder against the 1-process one (see the tests below); ``episode``
     None: the stand-in one.  Returns (restored 2-process state, trainer, restored template)."""
-    from enac_jax import config, train
+    from enac_jax import config
+    from enac_jax.run import trainer as train
     res, logs, run2, run1 = train_runs
     p0, p1 = res["p0"], res["p1"]
     assert (p0["process"], p1["process"], p0["count"], p0["ndev"]) == (0, 1, 2, 4)
@@ -703,7 +707,7 @@ def test_train_in_two_jax_distributed_processes_mjx(tmp_path):
 
 def _mjx_episode():
     from enac_jax import config
-    from enac_jax.env import Episode
+    from enac_jax.biped.episode import Episode
     return Episode(config.load(config.PACKAGE_ROOT / "configs/quick.yaml", TRAIN_OVR))
 
 
@@ -713,7 +717,8 @@ def worker_mjx(out_path):
 
     import jax
 
-    from enac_jax import config, train
+    from enac_jax import config
+    from enac_jax.run import trainer as train
     cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", ["enac.batch_size=4"])
     tr = train.Trainer(cfg)
     t0 = time.time()

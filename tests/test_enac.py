@@ -1,4 +1,4 @@
-"""Tests of enac_jax.enac (eq. (5)-(10), Algorithm ENAC) against float64 numpy and closed forms."""
+"""Tests of enac_jax.learn.enac (eq. (5)-(10), Algorithm ENAC) against float64 numpy and closed forms."""
 
 import functools
 
@@ -8,7 +8,7 @@ import numpy as np
 import optax
 import pytest
 
-from enac_jax import enac
+from enac_jax.learn import enac
 
 
 # jitted entry points: one compilation per shape instead of one per eager primitive

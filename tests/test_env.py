@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from enac_jax import config, controller, dynamics, env
+from enac_jax import config, dynamics
+from enac_jax.biped import controller, episode as env
 
 EXACT = ["model_error.mass_rel=0", "model_error.com_rel=0", "model_error.inertia_rel=0",
          "init.joint_dev=0", "init.vel_dev=0"]

@@ -1,4 +1,4 @@
-"""Tests of enac_jax.fuzzy against independent float64 numpy references (paper §3.2, §3.3, Table 1)."""
+"""Tests of enac_jax.learn.fuzzy against independent float64 numpy references (paper §3.2, §3.3, Table 1)."""
 
 import functools
 import itertools
@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from enac_jax import fuzzy
+from enac_jax.learn import fuzzy
 
 TOL64 = 1e-12  # float64 vs float64 reference
 

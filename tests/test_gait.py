@@ -3,7 +3,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from enac_jax import config, gait, robot, zmp
+from enac_jax import config
+from enac_jax.biped import gait, robot, zmp
 
 ROOT = config.PACKAGE_ROOT
 

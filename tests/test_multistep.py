@@ -10,7 +10,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from enac_jax import config, gait, robot
+from enac_jax import config
+from enac_jax.biped import gait, robot
 
 ROOT = config.PACKAGE_ROOT
 W = 3
@@ -125,7 +126,7 @@ def test_ctc_walks_a_two_step_window():
     stance sole kept static, the closed form holds the swinging right foot rigid and it falls.)"""
     import jax
 
-    from enac_jax import env
+    from enac_jax.biped import episode as env
 
     cfg = config.load(ROOT / "configs/quick.yaml", ["gait.window_steps=2", "gait.n_steps=7"])
     ep = env.Episode(cfg)
@@ -150,7 +151,7 @@ def test_mirrored_policy_on_the_other_stance_leg():
     actor.mirror=false it is never changed. Eager JAX on a numpy-checked toy actor (no MJX compile)."""
     import jax.numpy as jnp
 
-    from enac_jax import env
+    from enac_jax.biped import episode as env
 
     cfg = config.load(ROOT / "configs/quick.yaml", ["gait.window_steps=2", "gait.n_steps=7"])
     ep = env.Episode(cfg)

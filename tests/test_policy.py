@@ -1,11 +1,11 @@
-"""Tests of enac_jax.policy (SAM, eq. (4); score of eq. (6)-(7)) against float64 numpy references."""
+"""Tests of enac_jax.learn.policy (SAM, eq. (4); score of eq. (6)-(7)) against float64 numpy references."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from enac_jax import fuzzy, policy
+from enac_jax.learn import fuzzy, policy
 
 
 def gauss_logpdf_ref(u, mean, sigma):

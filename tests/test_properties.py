@@ -16,7 +16,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from enac_jax import enac, fuzzy, zmp
+from enac_jax.learn import enac, fuzzy
+from enac_jax.biped import zmp
 
 FAST = settings(max_examples=150, deadline=None, derandomize=False,
                 suppress_health_check=[HealthCheck.too_slow])

@@ -37,7 +37,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from enac_jax import cli, config, env, train
+from enac_jax import cli, config
+from enac_jax.biped import episode as env
+from enac_jax.run import trainer as train
 
 ROOT = Path(__file__).resolve().parent.parent
 OVR = ["enac.batch_size=2", "train.updates=3", "train.checkpoint_every=1", "enac.eps_kl=2.0"]
@@ -265,7 +267,7 @@ def trainer1():
 
 def _train_in_process(trainer, cfg, out, **kw):
     """train.train with ``trainer`` (its jitted update already traced); no trace files, no figures."""
-    from enac_jax import plots
+    from enac_jax.report import figures as plots
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(train, "Trainer", lambda c, episode=None: trainer)
         mp.setattr(train, "_save_traces", lambda *a, **k: None)
@@ -460,7 +462,7 @@ def test_output_folder_not_writable_chmod(overlap, tmp_path, capsys):
 
 def test_output_folder_not_writable_simulated(overlap, tmp_path, capsys, monkeypatch):
     """The same refusal where the test cannot take write permission away (root): os.access, the
-    check enac_jax.train.check_out_dir makes before touching anything, reports the folder read-only."""
+    check enac_jax.run.trainer.check_out_dir makes before touching anything, reports the folder read-only."""
     ro = tmp_path / "ro"
     ro.mkdir()
     real = os.access

@@ -3,7 +3,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from enac_jax import zmp
+from enac_jax.biped import zmp
 
 
 def _eq2_numpy(F, F0, l1, l2, l3):

@@ -1,6 +1,6 @@
 """`enac-jax compare`: every learner × policy representation over several seeds, one rollout budget.
 
-For each (learner, policy, seed) the training harness (:class:`enac_jax.train.Trainer`) runs
+For each (learner, policy, seed) the training harness (:class:`enac_jax.run.trainer.Trainer`) runs
 ``train.updates`` updates of ``enac.batch_size`` rollouts each -- the same number of rollouts per
 update for every learner: the action-space learners (enac, reinforce) take ψ and R of that many
 SAM rollouts, the parameter-space learners (pi2, pi2cma, cmaes) run that many perturbed θ_n with
@@ -16,7 +16,7 @@ the deterministic ACTOR (σ = 0; CMA-ES population = batch size).  Two curves pe
   ``compare.eval_every`` updates (and after the last): the like-for-like measure of the learned
   policy.  Evaluation rollouts are not counted in ``rollouts``.
 
-``grid`` (``--grid KEY=v1,v2,…``, repeatable; keys from :data:`enac_jax.train.HYPER_KEYS`: the
+``grid`` (``--grid KEY=v1,v2,…``, repeatable; keys from :data:`enac_jax.run.trainer.HYPER_KEYS`: the
 reward breakpoints, the SAM's σ scale and floor, α / ε_KL, γ, ridge, gate, forgetting, …) adds
 config *variants*, the Cartesian product of the lists: every learner × policy × variant × seed is
 a run, labelled ``variant`` (e.g. ``"enac.eps_kl=0.1,policy.sigma_scale=0.5"``; ``""`` without a
@@ -45,9 +45,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from .config import Config, ConfigError, from_dict, to_dict
-from .distributed import to_host
-from .env import summarize
+from ..config import Config, ConfigError, from_dict, to_dict
+from ..distributed import to_host
+from ..biped.episode import summarize
 
 
 # --------------------------------------------------------------------------- study
@@ -74,8 +74,8 @@ def grid_variants(cfg: Config, grid: dict | None) -> list[tuple[str, Config]]:
     as values); each variant is validated like a ``--set`` (one-line ConfigError naming the key)."""
     import itertools
 
-    from .config import from_dict
-    from .train import HYPER_KEYS
+    from ..config import from_dict
+    from ..run.trainer import HYPER_KEYS
     if not grid:
         return [("", cfg)]
     for k, vs in grid.items():
@@ -134,7 +134,7 @@ def vmapped_seeds(tr, seeds, mesh=None, hypers=None):
 
     import jax.numpy as jnp
 
-    from . import distributed
+    from .. import distributed
     seeds = [int(s) for s in seeds]
     mesh = distributed.make_sweep_mesh(len(seeds)) if mesh is None else mesh
     if tr.cfg.enac.mode != "sequential":
@@ -233,10 +233,10 @@ def run_compare(cfg: Config, out: str | Path, learners=None, policies=None, seed
     :func:`parse_grid`) default to ``cfg.compare``; seeds are
     0 .. seeds-1 (the seed of the rollout keys; the initial θ of every policy is "no compensation").
     """
-    from . import distributed
-    from .env import Episode
-    from .evaluate import ctc_summary
-    from .train import Trainer, hyper
+    from .. import distributed
+    from ..biped.episode import Episode
+    from ..run.evaluate import ctc_summary
+    from ..run.trainer import Trainer, hyper
     # multi-process (jax.distributed): every process runs the study (its programs are
     # collective); only process 0 writes the files and prints
     distributed.maybe_initialize()

@@ -3,7 +3,7 @@
 The paper's conclusion (Katić 2012, §5) names "a policy represented by Gaussian kernel
 regression" as a next step.  :class:`RbfActor` is a normalised Gaussian RBF network
 (Nadaraya–Watson kernel regression with fixed support points; Moody & Darken 1989) over the
-same two inputs as :class:`enac_jax.fuzzy.FuzzyActor`, with the same call convention, the same
+same two inputs as :class:`enac_jax.learn.fuzzy.FuzzyActor`, with the same call convention, the same
 rule/centre order and -- by default -- the same parameter count (170)::
 
     z      = x · input_scale                                   (x = (Δx_zmp, Δy_zmp), (..., 2))
@@ -122,7 +122,7 @@ def rbf_init(key, **module_kwargs):
 
     Zero consequents (zero output); parameter count asserted against
     :func:`expected_rbf_param_count` (170 by default).  Use
-    :func:`enac_jax.fuzzy.flatten_params` / :func:`enac_jax.fuzzy.make_apply_fn` for flat θ.
+    :func:`enac_jax.learn.fuzzy.flatten_params` / :func:`enac_jax.learn.fuzzy.make_apply_fn` for flat θ.
     """
     module = RbfActor(**module_kwargs)
     params = module.init(key, method=RbfActor._create_params)

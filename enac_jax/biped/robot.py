@@ -53,7 +53,7 @@ class RobotSpec:
         """
         from mujoco import mjx
 
-        from .distributed import model_device
+        from ..distributed import model_device
         c = mjx.make_data(mx, device=model_device())._impl.contact
         efc = np.asarray(c.efc_address)
         dims = np.asarray(c.dim)

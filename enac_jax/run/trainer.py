@@ -22,9 +22,10 @@ import numpy as np
 import optax
 from flax import struct
 
-from . import distributed, enac, fuzzy, policy
-from .config import Config, ConfigError, diff, dump, load, to_dict
-from .env import Episode, EpisodeStats
+from .. import distributed
+from ..learn import enac, fuzzy, policy
+from ..config import Config, ConfigError, diff, dump, load, to_dict
+from ..biped.episode import Episode, EpisodeStats
 
 MARKER = "enac_run.json"
 
@@ -105,7 +106,7 @@ def build_actor(cfg: Config):
         module, params0 = fuzzy.actor_init(key, layout=a.layout, **kw)
         theta0, unravel = fuzzy.flatten_params(params0)
         return module, theta0, unravel, fuzzy.make_apply_fn(module, unravel)
-    from .baselines.rbf import rbf_init
+    from ..learn.baselines.rbf import rbf_init
     n_out = 6 if a.layout == "full" else len(fuzzy.DEFAULT_SYNERGY[0])
     module, params0 = rbf_init(key, n_out=n_out, **kw)
     theta0, unravel = fuzzy.flatten_params(params0)
@@ -135,7 +136,7 @@ class Trainer:
         self.optimizer = self.make_optimizer(self.hp)
         self.learner = None
         if cfg.train.learner != "enac":
-            from .baselines import get_learner
+            from ..learn.baselines import get_learner
             self.learner = get_learner(cfg.train.learner)
             b = cfg.baselines
             lcfg = {"reinforce": {"alpha": b.alpha, "step": "normalized"},
@@ -237,7 +238,7 @@ class Trainer:
         return new, m
 
     def _update_baseline(self, ts: TrainState):
-        """The same harness for the other learners (enac_jax.baselines): action-space learners
+        """The same harness for the other learners (enac_jax.learn.baselines): action-space learners
         use ψ and R of SAM rollouts like ENAC; parameter-space learners run one θ_n per rollout
         with the deterministic ACTOR (σ = 0) and use only R_n."""
         hp = ts.hp
@@ -544,11 +545,11 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
         _save_traces(tr, ts.theta, out / "traces_last.npz", write=main)
         if main:
             try:
-                from . import plots
+                from ..report import figures
             except ImportError as e:  # e.g. a GPU image without matplotlib: `enac-jax plot` later
                 print(f"warning: no figures ({e}); run `enac-jax plot --run {out}`", file=sys.stderr)
             else:
-                plots.plot_run(out)
+                figures.plot_run(out)
     if main:
         print(f"done: {int(ts.update)} updates in {time.time() - t_start:.1f} s -> {out}",
               file=sys.stderr)

@@ -4,7 +4,7 @@ Paper: D. Katić, "Episodic Reinforcement Learning Control Approach for Biped Wa
 Serbian J. Electrical Engineering 9(2), 2012.
 
 The commanded compensation torque is P2 = u ~ N(μ_θ(x), σ² I): the mean μ_θ(x) is the ACTOR's
-recommended torque (:class:`enac_jax.fuzzy.FuzzyActor`), the standard deviation follows the
+recommended torque (:class:`enac_jax.learn.fuzzy.FuzzyActor`), the standard deviation follows the
 reinforcement r̂ (eq. (4)), σ = σ_scale · (1 − exp(−|r̂|)), floored at σ_min so the Gaussian stays
 proper and the score stays bounded when r̂ → 0 (the paper's σ → 0 "once the system has learned").
 
@@ -28,7 +28,7 @@ _LOG_2PI = float(np.log(2.0 * np.pi))
 def sam_sigma(r_hat, sigma_scale=1.0, sigma_min=1e-3):
     """Eq. (4): σ = max(σ_scale · (1 − exp(−|r̂|)), σ_min), elementwise.
 
-    r̂ is the (fuzzy) reinforcement, r̂ ∈ [−1, 0] for :func:`enac_jax.fuzzy.zmp_reinforcement`, so
+    r̂ is the (fuzzy) reinforcement, r̂ ∈ [−1, 0] for :func:`enac_jax.learn.fuzzy.zmp_reinforcement`, so
     with σ_scale = 1 this is the paper's eq. (4) exactly (σ ≤ 1 − e⁻¹ ≈ 0.632 in the action units).
     A scalar σ is shared by all action dimensions; the result broadcasts against the action.
     Uses −expm1(−|r̂|) for accuracy at small |r̂|.
@@ -68,7 +68,7 @@ def grad_log_prob(apply_fn: Callable, theta, x, u, sigma):
     For π = N(μ_θ(x), σ² I):  ∇θ log π = J_μᵀ (u − μ_θ(x)) / σ²,  J_μ = ∂μ/∂θ.
 
     ``apply_fn(theta, x) -> mean`` takes the flat θ (K,) (e.g.
-    :func:`enac_jax.fuzzy.make_apply_fn`).  σ is treated as a constant (``stop_gradient``): it
+    :func:`enac_jax.learn.fuzzy.make_apply_fn`).  σ is treated as a constant (``stop_gradient``): it
     depends on the reward, not on θ.  x may be a single input (2,) or a batch (T, 2) of one
     episode, in which case the result is the *sum* of the per-step scores (one vjp for all).
     Use ``jax.vmap`` over rollouts.

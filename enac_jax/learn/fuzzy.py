@@ -10,9 +10,9 @@ Serbian J. Electrical Engineering 9(2), 2012.
   EXCELLENT / GOOD / BAD and defuzzified to a scalar r ∈ [BAD, EXCELLENT] = [−1, 0].
 * :class:`FuzzyActor` -- the five-layer fuzzy-neural ACTOR of §3.2 (input, fuzzification with
   NB/NS/ZE/PS/PB, 25 product rules, consequents, weighted-average defuzzification) whose output
-  is the mean of the SAM Gaussian (eq. (4), see :mod:`enac_jax.policy`).
+  is the mean of the SAM Gaussian (eq. (4), see :mod:`enac_jax.learn.policy`).
 * :func:`actor_init`, :func:`flatten_params`, :func:`param_count` -- helpers that give the flat
-  parameter vector θ ∈ R^K on which ENAC (eq. (5)-(10), :mod:`enac_jax.enac`) operates.
+  parameter vector θ ∈ R^K on which ENAC (eq. (5)-(10), :mod:`enac_jax.learn.enac`) operates.
 
 Everything here is a pure function of arrays / pytrees: jit-, vmap- and grad-able.
 """
@@ -474,7 +474,7 @@ def param_count(params) -> int:
 
 
 def make_apply_fn(module: FuzzyActor, unravel: Callable) -> Callable:
-    """``apply_fn(theta, x) -> mean`` on the flat θ (the form :mod:`enac_jax.policy` takes)."""
+    """``apply_fn(theta, x) -> mean`` on the flat θ (the form :mod:`enac_jax.learn.policy` takes)."""
 
     def apply_fn(theta, x):
         return module.apply(unravel(theta), x)

@@ -20,7 +20,7 @@ CTC-alone rollout of a condition share one program -- the compensator is switche
               the fall ``fall_time_s`` (None: no fall).
 
 Output: a JSON (per condition: ``learned`` and ``ctc_only`` summaries as
-:func:`enac_jax.env.summarize`, plus the condition's settings) and a markdown table beside it.
+:func:`enac_jax.biped.episode.summarize`, plus the condition's settings) and a markdown table beside it.
 """
 from __future__ import annotations
 
@@ -35,8 +35,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .config import Config, ConfigError
-from .env import _accumulate, _zeros_stats, summarize
+from ..config import Config, ConfigError
+from ..biped.episode import _accumulate, _zeros_stats, summarize
 
 CONDITIONS = ("nominal", "init", "model", "push", "gait", "ten_steps")
 _TABLES = ("_q0", "_dq0", "_ddq0", "_F0", "_contact", "_phase")
@@ -156,7 +156,7 @@ def condition_configs(cfg: Config, s: Settings) -> dict:
         "ten_steps": R(cfg, gait=R(cfg.gait, window_steps=s.n_walk,
                                    n_steps=cfg.gait.window_step + s.n_walk + 2)),
     }
-    from .config import _cross_checks, _check_range
+    from ..config import _cross_checks, _check_range
     for name, c in out.items():
         try:
             _cross_checks(c)
@@ -170,8 +170,8 @@ def condition_configs(cfg: Config, s: Settings) -> dict:
 def generalise(cfg: Config, theta, apply, reward_fn, fixed_ep=None, conditions=CONDITIONS,
                settings: Settings = Settings(), progress: bool = True) -> dict:
     """Evaluate θ (σ = 0) and CTC alone on each condition; returns the result dict."""
-    from .env import Episode
-    from .evaluate import heldout_deviations
+    from ..biped.episode import Episode
+    from ..run.evaluate import heldout_deviations
     bad = [c for c in conditions if c not in CONDITIONS]
     if bad:
         raise ConfigError(f"--conditions: {bad[0]!r} is not one of {', '.join(CONDITIONS)}")
@@ -243,7 +243,7 @@ def markdown(result: dict) -> str:
 
 def main(args) -> int:
     """CLI entry (`enac-jax generalise`)."""
-    from .train import load_run
+    from ..run.trainer import load_run
     run = Path(args.run)
     cfg, tr, ts = load_run(run)
     conds = tuple(c.strip() for c in args.conditions.split(",")) if args.conditions else CONDITIONS

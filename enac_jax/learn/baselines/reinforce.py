@@ -4,7 +4,7 @@ Williams (1992); the episodic form with the variance-minimising baseline of Pete
 "Reinforcement learning of motor skills with policy gradients", Neural Networks 21 (2008),
 eq. (13)-(14) ("episodic REINFORCE with optimal baseline").
 
-Inputs are exactly those of :func:`enac_jax.enac.enac_update`: per rollout n the score
+Inputs are exactly those of :func:`enac_jax.learn.enac.enac_update`: per rollout n the score
 ψ_n = Σ_k γᵏ ∇θ log π(u_k | x_k) ∈ R^K, the return R_n and a 0/1 mask (fallen / NaN rollouts
 excluded).  Over the N' unmasked rollouts::
 

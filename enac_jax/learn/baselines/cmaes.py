@@ -4,8 +4,8 @@ Hansen, "The CMA Evolution Strategy: A Tutorial", arXiv:1604.00772 (2016): (μ/�
 with rank-one and rank-μ covariance updates (with the tutorial's negative "active" weights) and
 cumulative step-size adaptation.  We do not re-implement it: evosax (a maintained JAX library,
 tested here with evosax 0.3.2 on jax 0.10.2) provides it; this module only adapts it to the
-ask/tell interface of the parameter-space learners (see :mod:`enac_jax.baselines.pi2`) and adds
-the masking / NaN rules of :func:`enac_jax.enac.enac_update`.
+ask/tell interface of the parameter-space learners (see :mod:`enac_jax.learn.baselines.pi2`) and adds
+the masking / NaN rules of :func:`enac_jax.learn.enac.enac_update`.
 
 Interface (maximising R; pure, jit-able)::
 

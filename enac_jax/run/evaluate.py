@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .env import summarize
+from ..biped.episode import summarize
 
 
 def _summary(tr, theta, mode, deviations):
@@ -47,8 +47,8 @@ def evaluate_run(cfg, tr, ts, n_heldout: int = 4, heldout_model: bool = True) ->
     out["heldout_init"] = {"learned": _summary(tr, ts.theta, "mean", devs),
                            "ctc_only": _summary(tr, ts.theta, "ctc", devs)}
     if heldout_model:
-        from .env import Episode
-        from .train import Trainer
+        from ..biped.episode import Episode
+        from .trainer import Trainer
         c2 = dataclasses.replace(cfg, model_error=dataclasses.replace(
             cfg.model_error, seed=cfg.model_error.seed + 17))
         tr2 = Trainer(c2, Episode(c2, reference=tr.ep.ref))
@@ -59,7 +59,7 @@ def evaluate_run(cfg, tr, ts, n_heldout: int = 4, heldout_model: bool = True) ->
 
 def ctc_summary(cfg, tr=None):
     """CTC alone on the config's episode (its initial deviation): summary and per-step records."""
-    from .train import Trainer
+    from .trainer import Trainer
     tr = tr or Trainer(cfg)
     st, fell, traj = tr.evaluate(tr.theta0, jax.random.PRNGKey(0), mode="ctc", record=True, n=1,
                                  deviation=tr.ep._fixed_dev)

@@ -4,7 +4,7 @@ Registry :data:`LEARNERS` (name → :class:`Learner`).  Two kinds:
 
 * ``"action"`` -- exploration in ACTION space (the SAM Gaussian on the torques per time step),
   learning from the per-rollout score ψ_n = Σγᵏ∇θ log π, return R_n and mask, like
-  :func:`enac_jax.enac.enac_update`::
+  :func:`enac_jax.learn.enac.enac_update`::
 
       state = L.init(theta0, cfg)                        # cfg: dict of hyper-parameters (or None)
       state = L.update(state, psi, returns, mask)        # psi (N, K), returns (N,), mask (N,)
@@ -30,7 +30,7 @@ stacked and vmapped); masked rollouts are ignored whatever they hold; an unmaske
 row, or a batch with no unmasked rollout, leaves the state unchanged.  ``cfg`` keys not in
 ``Learner.defaults`` are errors.
 
-Policy representation: :mod:`enac_jax.baselines.rbf` (:class:`RbfActor`, :func:`rbf_init`).
+Policy representation: :mod:`enac_jax.learn.baselines.rbf` (:class:`RbfActor`, :func:`rbf_init`).
 """
 
 from __future__ import annotations
@@ -144,7 +144,7 @@ def enac_learner_init(theta0, cfg=None) -> EnacLearnerState:
 
 
 def enac_learner_update(state: EnacLearnerState, psi, returns, mask=None) -> EnacLearnerState:
-    """:func:`enac_jax.enac.enac_update` on the state's θ, statistics and hyper-parameters."""
+    """:func:`enac_jax.learn.enac.enac_update` on the state's θ, statistics and hyper-parameters."""
     res = _enac.enac_update(state.theta, state.opt_state, state.stats, psi, returns, mask,
                             ridge=state.ridge, forgetting=state.forgetting, gate_eps=state.gate_eps,
                             w_ref=state.w_ref, optimizer=_enac_optimizer(state.opt_spec),
@@ -187,7 +187,7 @@ def reinforce_init(theta0, cfg=None) -> ReinforceState:
 
 
 def reinforce_learner_update(state: ReinforceState, psi, returns, mask=None) -> ReinforceState:
-    """:func:`enac_jax.baselines.reinforce.reinforce_update` on the state."""
+    """:func:`enac_jax.learn.baselines.reinforce.reinforce_update` on the state."""
     res = reinforce_update(state.theta, state.opt_state, psi, returns, mask,
                            optimizer=_reinforce_optimizer(state.opt_spec))
     return state.replace(theta=res.theta, opt_state=res.opt_state, g=res.g, b=res.b,

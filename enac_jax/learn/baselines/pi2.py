@@ -34,7 +34,7 @@ min/max of S run over the unmasked rollouts only; if all unmasked costs are equa
 rollouts get the same weight.  Masked rollouts get P_n = 0 and their rows (θ_n, R_n) may hold
 NaN/inf (replaced by ``jnp.where`` before any arithmetic).  An *unmasked* non-finite return, no
 unmasked rollout at all, or a non-finite candidate state leaves the state unchanged
-(``stepped = False``), as :func:`enac_jax.enac.enac_update` does.
+(``stepped = False``), as :func:`enac_jax.learn.enac.enac_update` does.
 
 Interface (ask / tell, maximising R; all pure and jit-able)::
 

@@ -28,8 +28,9 @@ from flax import struct
 from mujoco import mjx
 
 from . import controller as ctl
-from . import distributed, zmp
-from .config import Config, ConfigError, resolve_path
+from .. import distributed
+from . import zmp
+from ..config import Config, ConfigError, resolve_path
 from .gait import build_reference
 from .robot import robot_spec, load_model
 
