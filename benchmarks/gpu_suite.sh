@@ -1,0 +1,97 @@
+#!/usr/bin/env bash
+# The GPU measurements reported in benchmarks/RESULTS.md, on one GPU, into one results folder.
+#
+#   bash benchmarks/gpu_suite.sh [DIR] [STEP ...]
+#
+# Run from the repository root. DIR is the results folder: default $OUT if set, else
+# benchmarks/results/$(date +%F)-gpu (rename it to <date>-<card>, e.g. 2026-12-13-h200, when
+# filing it). STEP is any of the following, in any order (default: all three, in this order):
+#
+#   throughput  benchmarks/throughput.py --batches 4096,16384 --variants bare,full --steps 100,
+#               with the MuJoCo C + NumPy baseline in one process and in one process per core
+#               (--mujoco-c --c-procs $(nproc)): env-steps/s, full/bare, full/C, compile times
+#               -> throughput.json, throughput.log
+#   profile     benchmarks/profile_step.py --batch 16384 --steps 20 (bare and full): kernels per
+#               step, mean kernel time, device-busy fraction, top kernels
+#               -> profile.json, profile.log (the traces stay in $TMPDIR/enac-jax-profile)
+#   learning    benchmarks/learning.py --max-updates 6, twice on one persistent compile cache:
+#               cold (the cache emptied first), then warm: time and rollouts until the σ = 0 RMS
+#               ZMP error is half CTC alone's -> learning_cold.json/.log, learning_warm.json/.log
+#
+# Every step also leaves device.txt (GPU name, memory and clock from nvidia-smi, date, Python,
+# XLA_FLAGS, git commit). Environment: CONFIG (default gpu: a config name or a YAML path),
+# PYTHON (default python3), XLA_FLAGS (passed through; RESULTS uses XLA's default autotune level,
+# i.e. XLA_FLAGS unset). A step that fails is reported and the others still run; the exit
+# status is 1 if any step failed.
+#
+# The package must be importable (PYTHONPATH=$PWD on top of jax with CUDA, flax, optax,
+# orbax-checkpoint, numpy, mujoco, mujoco-mjx, pyyaml, tqdm). Where the machine lacks the MuJoCo
+# wheels: `../shared/tools/gpu_wheels.sh tqdm pyyaml`, run in the repository root on a machine with
+# network access, puts them into .whl/ and prints the install line to run on the GPU machine,
+# before this script.
+set -uo pipefail
+
+DIR=${1:-${OUT:-benchmarks/results/$(date +%F)-gpu}}
+shift $(( $# > 0 ? 1 : 0 ))
+STEPS=("$@")
+[ ${#STEPS[@]} -eq 0 ] && STEPS=(throughput profile learning)
+CONFIG=${CONFIG:-gpu}
+PY=${PYTHON:-python3}
+TMP=${TMPDIR:-/tmp}
+export PYTHONUNBUFFERED=1
+mkdir -p "$DIR" || exit 1
+
+{
+  nvidia-smi --query-gpu=name,memory.total,clocks.max.sm,driver_version --format=csv,noheader
+  date -u +%FT%TZ
+  "$PY" --version
+  echo "XLA_FLAGS=${XLA_FLAGS:-}"
+  echo "config=$CONFIG"
+  git rev-parse HEAD 2>/dev/null || echo "commit: (no git checkout)"
+} > "$DIR/device.txt" 2>&1
+cat "$DIR/device.txt"
+
+# print the chosen fields of a result JSON (the full file stays in DIR)
+show() { "$PY" -c 'import json, sys
+d = json.load(open(sys.argv[1]))
+print(sys.argv[1] + ": " + ", ".join(f"{k}={d.get(k)}" for k in sys.argv[2:]))' "$@"; }
+
+failed=0
+step() {   # step NAME LOG COMMAND...: run, log stdout+stderr, report failure
+  local name=$1 log=$2; shift 2
+  echo "== $name ($(date -u +%T))"
+  "$@" > "$log" 2>&1
+  local rc=$?
+  if [ $rc -ne 0 ]; then
+    echo "!! $name failed (exit $rc); see $log"; tail -n 5 "$log"; failed=1; return 1
+  fi
+}
+
+for s in "${STEPS[@]}"; do
+  case $s in
+    throughput)
+      step throughput "$DIR/throughput.log" "$PY" benchmarks/throughput.py --config "$CONFIG" \
+        --batches 4096,16384 --variants bare,full --steps 100 --mujoco-c --c-procs "$(nproc)" \
+        --out "$DIR/throughput.json" \
+        && grep -E '^(\||- )' "$DIR/throughput.log" ;;
+    profile)
+      rm -rf "$TMP/enac-jax-profile"
+      step profile "$DIR/profile.log" "$PY" benchmarks/profile_step.py --config "$CONFIG" \
+        --batch 16384 --steps 20 --variants bare,full --out "$TMP/enac-jax-profile" \
+        && cp "$TMP/enac-jax-profile/profile.json" "$DIR/profile.json" \
+        && grep -E 'env-steps/s' "$DIR/profile.log" ;;
+    learning)
+      cache="$TMP/enac-jax-suite-cache"
+      rm -rf "$cache"
+      for run in cold warm; do
+        step "learning $run" "$DIR/learning_$run.log" "$PY" benchmarks/learning.py \
+          --config "$CONFIG" --max-updates 6 --cache "$cache" --out "$DIR/learning_$run.json" \
+          && show "$DIR/learning_$run.json" ctc_rms_mm target_mm updates_to_target \
+               rollouts_to_target first_update_s update_s_median_warm time_to_target_s
+      done ;;
+    *)
+      echo "!! unknown step '$s' (throughput, profile, learning)"; failed=1 ;;
+  esac
+done
+echo "== done ($(date -u +%T)): $DIR"
+exit $failed
