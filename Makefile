@@ -18,13 +18,13 @@ test: $(STAMP)
 	$(BIN)/python -m pytest tests $(PYTEST_ARGS)
 
 train: $(STAMP)
-	$(BIN)/enac-jax train --config configs/quick.yaml --out runs/quick --overwrite
+	$(BIN)/enac-jax train --config quick --out runs/quick --overwrite
 
 eval: $(STAMP)
 	$(BIN)/enac-jax eval --run runs/quick
 
 gait: $(STAMP)
-	$(BIN)/enac-jax gait --config configs/paper.yaml --out runs/gait
+	$(BIN)/enac-jax gait --config paper --out runs/gait
 
 bench: $(STAMP)
 	$(BIN)/enac-jax bench

@@ -15,7 +15,7 @@ def main(argv=None):
     from enac_jax import config
     from enac_jax.run.evaluate import ctc_summary
     ap = argparse.ArgumentParser()
-    ap.add_argument("--config", default="configs/quick.yaml")
+    ap.add_argument("--config", default="quick")
     ap.add_argument("--forms", default="hybrid,projected,paper")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", default=None)

@@ -37,7 +37,7 @@ T_IMPORT = time.perf_counter()
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--config", default="configs/gpu.yaml")
+    p.add_argument("--config", default="gpu")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--target-frac", type=float, default=0.5)
     p.add_argument("--max-updates", type=int, default=None, help="default: train.updates")

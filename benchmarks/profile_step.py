@@ -35,7 +35,7 @@ sys.path.insert(0, str(HERE))
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--config", default="configs/gpu.yaml")
+    p.add_argument("--config", default="gpu")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--batch", type=int, default=16384)
     p.add_argument("--steps", type=int, default=20)

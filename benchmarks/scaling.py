@@ -125,7 +125,7 @@ def child(args):
     from enac_jax import config
     from enac_jax.run import trainer as train
     over = list(args.set) + [f"enac.batch_size={args.batch}", "enac.mode=batched"]
-    cfg = config.load(config.resolve_path(args.config), over)
+    cfg = config.load(args.config, over)
     ep = _synthetic_episode() if args.episode == "synthetic" else None
     t0 = time.perf_counter()
     tr = train.Trainer(cfg, ep)
@@ -249,7 +249,7 @@ def main(argv=None):
     p.add_argument("--episode", choices=["synthetic", "mjx"], default="synthetic")
     p.add_argument("--seeds", type=int, default=0,
                    help="also run S seeds as one program on the (seeds, batch) mesh")
-    p.add_argument("--config", default="configs/quick.yaml")
+    p.add_argument("--config", default="quick")
     p.add_argument("--platform", choices=["cpu", "gpu"], default="cpu",
                    help="cpu: D fake host devices; gpu: the first D GPUs (real timings)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
@@ -274,7 +274,7 @@ def main(argv=None):
         t_serial = args.t_serial
         if t_serial is None:
             from enac_jax import config
-            cfg = config.load(config.resolve_path(args.config), list(args.set))
+            cfg = config.load(args.config, list(args.set))
             import jax
             t_serial = _serial_time(args.K, args.batch, cfg)
             src_s = f"measured here on {jax.devices()[0]}"

@@ -89,7 +89,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="processes of the all-cores MuJoCo C run (default: usable cores)")
     p.add_argument("--c-form", choices=("paper", "projected"), default="paper",
                    help="CTC form of the MuJoCo C baseline (paper: S(Ĥa*+ĥ−qfrc_constraint))")
-    p.add_argument("--config", default="configs/quick.yaml")
+    p.add_argument("--config", default="quick")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", default=None, help="JSON result file")
     a = p.parse_args(argv)           # argparse: one line and exit status 2 on a bad flag
@@ -106,7 +106,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 # --------------------------------------------------------------------------- setup
-def build(config: str = "configs/quick.yaml", overrides=()):
+def build(config: str = "quick", overrides=()):
     """(cfg, Episode, Trainer) for the config; ConfigError on bad input."""
     from enac_jax.config import ConfigError, load, resolve_path
     from enac_jax.biped.episode import Episode

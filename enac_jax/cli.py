@@ -15,7 +15,7 @@ def _parser():
     p = argparse.ArgumentParser(prog="enac-jax", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
     t = sub.add_parser("train", help="train the compensator with ENAC")
-    t.add_argument("--config", default="configs/quick.yaml")
+    t.add_argument("--config", default="quick")
     t.add_argument("--out", default=None, help="run folder (default runs/<config name>)")
     t.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     t.add_argument("--resume", default=None, metavar="DIR", help="continue a run to train.updates")
@@ -33,13 +33,13 @@ def _parser():
     pl = sub.add_parser("plot", help="redraw a run's figures from its files")
     pl.add_argument("--run", required=True)
     g = sub.add_parser("gait", help="write the reference gait figure and JSON summary")
-    g.add_argument("--config", default="configs/paper.yaml")
+    g.add_argument("--config", default="paper")
     g.add_argument("--out", default="runs/gait")
     g.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     b = sub.add_parser("bench", help="throughput benchmark (benchmarks/throughput.py)")
     b.add_argument("args", nargs=argparse.REMAINDER)
     c = sub.add_parser("compare", help="every learner over several seeds, same rollout budget")
-    c.add_argument("--config", default="configs/compare.yaml")
+    c.add_argument("--config", default="compare")
     c.add_argument("--out", default="runs/compare")
     c.add_argument("--learners", default=None, help="comma list (default: compare.learners)")
     c.add_argument("--policies", default=None, help="fuzzy,rbf (default: compare.policies)")
@@ -86,9 +86,13 @@ def main(argv=None) -> int:
         import mujoco.mjx  # noqa: F401
     if argv[:1] == ["bench"]:          # pass every flag through to benchmarks/throughput.py
         import runpy
-        from .config import PACKAGE_ROOT
+        from .config import checkout_path
+        script = checkout_path("benchmarks/throughput.py")
+        if script is None:
+            return _fail("bench: benchmarks/throughput.py is not installed with the package; "
+                         "run it from a source checkout (pip install -e .)")
         sys.argv = ["throughput.py"] + argv[1:]
-        runpy.run_path(str(PACKAGE_ROOT / "benchmarks" / "throughput.py"), run_name="__main__")
+        runpy.run_path(str(script), run_name="__main__")
         return 0
     args = _parser().parse_args(argv)
     from .config import ConfigError
@@ -121,7 +125,7 @@ def _dispatch(args) -> int:
             from .config import ConfigError
             if not (run / "enac_run.json").exists():
                 raise ConfigError(f"{run}: not an enac-jax run folder (nothing to resume)")
-            cfg_path = run / "config.yaml" if args.config == "configs/quick.yaml" else args.config
+            cfg_path = run / "config.yaml" if args.config == "quick" else args.config
             cfg = _load_cfg(cfg_path, args.overrides)
             resume_config_check(run, cfg, args.force)
             train(cfg, run, resume=True, progress=not args.no_progress)

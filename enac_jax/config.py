@@ -11,6 +11,7 @@ Where the paper is silent the chosen value is explained in a comment.
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import math
 import typing
 from dataclasses import dataclass, field, fields, is_dataclass
@@ -38,7 +39,8 @@ def f(default, **rng):
 # --------------------------------------------------------------------------- sections
 @dataclass(frozen=True)
 class ModelConfig:
-    # MJCF scene (robot + floor); relative paths are resolved against the package root.
+    # MJCF scene (robot + floor). A relative path is looked up in the working folder, else in the
+    # package folder: the default is the packaged model (enac_jax/models/mexone/scene.xml).
     path: str = "models/mexone/scene.xml"
     # The six compensation joints of §3.2 ("ankle, knee and hip joints"): the sagittal
     # joints of both legs, where a torque moves the ZMP along x most directly.
@@ -416,8 +418,9 @@ def _cross_checks(cfg: Config) -> None:
 
 
 def load(path: str | Path, overrides: list[str] | None = None) -> Config:
-    """Load a YAML config file, apply dotted overrides, validate."""
-    p = Path(path)
+    """Load a config by name (``"quick"``: a packaged config) or YAML path, apply dotted
+    overrides, validate."""
+    p = config_path(path)
     try:
         text = p.read_text()
     except FileNotFoundError:
@@ -465,15 +468,63 @@ def dump(cfg: Config, path: str | Path) -> None:
     Path(path).write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
 
 
-PACKAGE_ROOT = Path(__file__).resolve().parent.parent
+# --------------------------------------------------------------------------- packaged files
+def _package_dir() -> Path:
+    """The installed ``enac_jax`` folder (holds ``models/`` and ``configs/``)."""
+    return Path(str(importlib.resources.files("enac_jax")))
 
 
-def resolve_path(p: str) -> Path:
-    """Resolve a model path: absolute, relative to cwd, or relative to the package root."""
+def resource_path(rel: str | Path) -> Path:
+    """Path of a file shipped inside the package, e.g. ``resource_path("models/mexone/scene.xml")``.
+
+    The path is returned whether or not the file exists (callers check ``.exists()``)."""
+    return _package_dir() / rel
+
+
+def checkout_path(rel: str | Path) -> Path | None:
+    """Path of a file of the source checkout the package runs from (``benchmarks/...``), or
+    ``None`` when there is none (a non-editable install has no ``benchmarks/``) or the file is
+    missing."""
+    root = _package_dir().parent
+    q = root / rel
+    return q if (root / "pyproject.toml").is_file() and q.exists() else None
+
+
+def config_names() -> list[str]:
+    """Names of the packaged configs (``configs/<name>.yaml``), sorted."""
+    d = resource_path("configs")
+    return sorted(q.stem for q in d.glob("*.yaml")) if d.is_dir() else []
+
+
+def config_path(name: str | Path) -> Path:
+    """The YAML file of a config given by name or path; raises :class:`ConfigError` (one line
+    naming the known configs) for an unknown name.
+
+    * ``"quick"`` (no ``/``, no ``.yaml``/``.yml``): the packaged ``configs/quick.yaml``;
+    * a path: absolute, relative to the working folder, or else relative to the package folder
+      (so ``configs/quick.yaml``, the pre-packaging spelling, still finds the packaged file).
+    """
+    s = str(name)
+    if isinstance(name, Path) or "/" in s or "\\" in s or s.endswith((".yaml", ".yml")):
+        q = Path(name)
+        if q.is_absolute() or q.exists() or not resource_path(q).exists():
+            return q
+        return resource_path(q)
+    q = resource_path("configs") / f"{s}.yaml"
+    if q.is_file():
+        return q
+    known = ", ".join(config_names()) or "none packaged"
+    raise ConfigError(f"unknown config {s!r}: known configs are {known} (or a path to a .yaml file)")
+
+
+def resolve_path(p: str | Path) -> Path:
+    """Resolve a model path: absolute, relative to the working folder, or relative to the package
+    folder (``models/mexone/scene.xml``, the default and what older run folders recorded, is the
+    packaged model)."""
     q = Path(p)
     if q.is_absolute() or q.exists():
         return q
-    return PACKAGE_ROOT / q
+    return resource_path(q)
 
 
 replace = dataclasses.replace

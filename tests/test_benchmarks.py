@@ -83,7 +83,7 @@ def test_ratios_and_table():
 # --------------------------------------------------------------------------- slow: compiles MJX
 @pytest.fixture(scope="module")
 def setup():
-    cfg, ep, tr = tp.build("configs/quick.yaml")
+    cfg, ep, tr = tp.build("quick")
     return cfg, ep, tr, tp.reset_state(ep)
 
 

@@ -21,7 +21,7 @@ OVR = ["enac.batch_size=2", "train.updates=3", "train.checkpoint_every=1", "enac
 
 
 def _cfg(*extra):
-    return config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR + list(extra))
+    return config.load("quick", OVR + list(extra))
 
 
 # --------------------------------------------------------------------------- actor.kind
@@ -211,7 +211,7 @@ def test_vmapped_seeds_equal_the_seed_by_seed_updates():
     twice in a row, up to float32 reassociation. The stand-in episode of test_distributed (same
     rollout signature and outputs, no MJX) keeps the compile to seconds."""
     from test_distributed import _fake_episode_cls
-    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml",
+    cfg = config.load("quick",
                       ["enac.batch_size=8", "enac.eps_kl=0.5", "enac.post_step_decay=0.5"])
     ep = _fake_episode_cls()()
     ep._fixed_dev = (jnp.zeros(12, jnp.float32), jnp.zeros(12, jnp.float32))
@@ -251,7 +251,7 @@ def test_grid_variants_in_one_vmapped_program_equal_their_own_configs():
     each variant's own config, stepped alone (its numbers as the program's values, train.Hyper).
     Variants change ε_KL, the post-step decay and the reward breakpoints; they must change θ."""
     from test_distributed import _fake_episode_cls
-    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml",
+    cfg = config.load("quick",
                       ["enac.batch_size=8", "enac.eps_kl=0.5", "enac.post_step_decay=0.5"])
     grid = compare.parse_grid(["enac.eps_kl=0.5,0.05", "reward.x_small=0.01,0.001"])
     variants = compare.grid_variants(cfg, grid)

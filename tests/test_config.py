@@ -12,11 +12,11 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_shipped_configs_load():
     for name in ("paper", "quick", "gpu"):
-        cfg = config.load(ROOT / "configs" / f"{name}.yaml")
+        cfg = config.load(name)
         assert cfg.gait.speed == pytest.approx(0.60)
         assert cfg.gait.step_length == pytest.approx(0.40)
-    assert config.load(ROOT / "configs/paper.yaml").actor.layout == "paper"
-    assert config.load(ROOT / "configs/paper.yaml").enac.mode == "sequential"
+    assert config.load("paper").actor.layout == "paper"
+    assert config.load("paper").enac.mode == "sequential"
 
 
 def test_dotted_override_and_types():
@@ -62,10 +62,10 @@ def _cli(*args, cwd=ROOT):
 def test_cli_bad_input_exit_2_nothing_written(tmp_path):
     out = tmp_path / "run"
     cases = [
-        ("train", "--config", "configs/quick.yaml", "--out", str(out), "--set", "enac.batch_size=0"),
-        ("train", "--config", "configs/quick.yaml", "--out", str(out), "--set", "gait.sped=1"),
+        ("train", "--config", "quick", "--out", str(out), "--set", "enac.batch_size=0"),
+        ("train", "--config", "quick", "--out", str(out), "--set", "gait.sped=1"),
         ("train", "--config", str(tmp_path / "missing.yaml"), "--out", str(out)),
-        ("train", "--config", "configs/quick.yaml", "--out", str(out), "--set", "model.path=nowhere.xml"),
+        ("train", "--config", "quick", "--out", str(out), "--set", "model.path=nowhere.xml"),
     ]
     for args in cases:
         r = _cli(*args)
@@ -77,6 +77,6 @@ def test_cli_bad_input_exit_2_nothing_written(tmp_path):
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "data.txt").write_text("keep me")
-    r = _cli("train", "--config", "configs/quick.yaml", "--out", str(foreign))
+    r = _cli("train", "--config", "quick", "--out", str(foreign))
     assert r.returncode == 2 and "not an enac-jax run" in r.stderr
     assert sorted(p.name for p in foreign.iterdir()) == ["data.txt"]

@@ -79,7 +79,7 @@ def _fake_episode_cls():
 def _trainer(overrides):
     from enac_jax import config
     from enac_jax.run import trainer as train
-    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", overrides)
+    cfg = config.load("quick", overrides)
     return train.Trainer(cfg, _fake_episode_cls()())
 
 
@@ -386,7 +386,7 @@ def worker_train(out_path):
     from enac_jax.run import trainer as train
     if os.environ.get("ENAC_DIST_TRAIN_EPISODE", "fake") == "fake":    # "mjx": the real one
         train.Episode = _train_episode_cls()
-    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", TRAIN_OVR)
+    cfg = config.load("quick", TRAIN_OVR)
     train.train(cfg, run, progress=False)
     import jax
     res = {"process": jax.process_index(), "count": jax.process_count(),
@@ -661,7 +661,7 @@ def _check_train_runs(train_runs, episode=None, rtol=2e-5, atol=1e-5):
     ck2 = sorted(p.name for p in (run2 / "checkpoints").iterdir())
     assert ck2 == ["1", "1.sha256", "2", "2.sha256"], ck2
     assert not [f for f in files2 if "process_1" in f or f.endswith(".tmp")]
-    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", TRAIN_OVR)
+    cfg = config.load("quick", TRAIN_OVR)
     tr = train.Trainer(cfg, _train_episode_cls()() if episode is None else episode)
     tmpl = tr.init_state()
     ts2, step2 = train.restore_state(run2, tmpl)         # checksum-verified
@@ -708,7 +708,7 @@ def test_train_in_two_jax_distributed_processes_mjx(tmp_path):
 def _mjx_episode():
     from enac_jax import config
     from enac_jax.biped.episode import Episode
-    return Episode(config.load(config.PACKAGE_ROOT / "configs/quick.yaml", TRAIN_OVR))
+    return Episode(config.load("quick", TRAIN_OVR))
 
 
 def worker_mjx(out_path):
@@ -719,7 +719,7 @@ def worker_mjx(out_path):
 
     from enac_jax import config
     from enac_jax.run import trainer as train
-    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", ["enac.batch_size=4"])
+    cfg = config.load("quick", ["enac.batch_size=4"])
     tr = train.Trainer(cfg)
     t0 = time.time()
     f = jax.jit(lambda th, k: tr.rollouts(th, k, 4)[:4])

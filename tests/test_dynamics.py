@@ -28,7 +28,7 @@ from enac_jax.dynamics import (
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS_DIR = Path(__file__).resolve().parent / "models"
-MEXONE = ROOT / "models" / "mexone" / "mexone.xml"
+MEXONE = ROOT / "enac_jax" / "models" / "mexone" / "mexone.xml"
 
 TEST_MODELS = sorted(p.name for p in MODELS_DIR.glob("*.xml"))
 assert len(TEST_MODELS) >= 4, TEST_MODELS

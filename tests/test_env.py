@@ -15,7 +15,7 @@ EXACT = ["model_error.mass_rel=0", "model_error.com_rel=0", "model_error.inertia
 
 @pytest.fixture(scope="module")
 def episode():
-    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", EXACT)
+    cfg = config.load("quick", EXACT)
     return env.Episode(cfg)
 
 

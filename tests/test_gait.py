@@ -6,13 +6,11 @@ import pytest
 from enac_jax import config
 from enac_jax.biped import gait, robot, zmp
 
-ROOT = config.PACKAGE_ROOT
-
 
 @pytest.fixture(scope="module")
 def setup():
-    cfg = config.load(ROOT / "configs/paper.yaml")
-    m = robot.load_model(ROOT / "models/mexone/scene.xml")
+    cfg = config.load("paper")
+    m = robot.load_model(config.resource_path("models/mexone/scene.xml"))
     spec = robot.robot_spec(m, cfg.model.compensation_joints)
     ref = gait.build_reference(m, spec, cfg.gait)
     return cfg, m, spec, ref

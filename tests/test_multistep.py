@@ -13,14 +13,13 @@ import pytest
 from enac_jax import config
 from enac_jax.biped import gait, robot
 
-ROOT = config.PACKAGE_ROOT
 W = 3
 
 
 @pytest.fixture(scope="module")
 def setup():
-    cfg = config.load(ROOT / "configs/paper.yaml", ["gait.n_steps=8", f"gait.window_steps={W}"])
-    m = robot.load_model(ROOT / "models/mexone/scene.xml")
+    cfg = config.load("paper", ["gait.n_steps=8", f"gait.window_steps={W}"])
+    m = robot.load_model(config.resource_path("models/mexone/scene.xml"))
     spec = robot.robot_spec(m, cfg.model.compensation_joints)
     ref = gait.build_reference(m, spec, cfg.gait)
     one = gait.build_reference(m, spec, dataclasses.replace(cfg.gait, window_steps=1))
@@ -32,13 +31,13 @@ def _starts(ref):
 
 
 def test_config_window_steps():
-    cfg = config.load(ROOT / "configs/quick.yaml")
+    cfg = config.load("quick")
     assert cfg.gait.window_steps == 1
-    config.load(ROOT / "configs/quick.yaml", ["gait.window_steps=10", "gait.n_steps=15"])
+    config.load("quick", ["gait.window_steps=10", "gait.n_steps=15"])
     with pytest.raises(config.ConfigError, match=r"^gait\.window_steps:.*<= gait\.n_steps - 2 = 12"):
-        config.load(ROOT / "configs/quick.yaml", ["gait.window_steps=10", "gait.n_steps=14"])
+        config.load("quick", ["gait.window_steps=10", "gait.n_steps=14"])
     with pytest.raises(config.ConfigError, match=r"^gait\.window_steps"):
-        config.load(ROOT / "configs/quick.yaml", ["gait.window_steps=0"])
+        config.load("quick", ["gait.window_steps=0"])
 
 
 def test_window_spans_consecutive_steps_and_stance_alternates(setup):
@@ -128,7 +127,7 @@ def test_ctc_walks_a_two_step_window():
 
     from enac_jax.biped import episode as env
 
-    cfg = config.load(ROOT / "configs/quick.yaml", ["gait.window_steps=2", "gait.n_steps=7"])
+    cfg = config.load("quick", ["gait.window_steps=2", "gait.n_steps=7"])
     ep = env.Episode(cfg)
     assert ep._dynamic_stance and ep.horizon == ep.ref.horizon
     f = jax.jit(lambda key: ep.rollout(key, lambda dx, dy: -(dx ** 2 + dy ** 2), mode="ctc",
@@ -153,7 +152,7 @@ def test_mirrored_policy_on_the_other_stance_leg():
 
     from enac_jax.biped import episode as env
 
-    cfg = config.load(ROOT / "configs/quick.yaml", ["gait.window_steps=2", "gait.n_steps=7"])
+    cfg = config.load("quick", ["gait.window_steps=2", "gait.n_steps=7"])
     ep = env.Episode(cfg)
     names = list(ep.spec.comp_names)
     perm = [names.index(n.replace("right_", "L").replace("left_", "right_").replace("L", "left_", 1))

@@ -43,7 +43,7 @@ from enac_jax.run import trainer as train
 
 ROOT = Path(__file__).resolve().parent.parent
 OVR = ["enac.batch_size=2", "train.updates=3", "train.checkpoint_every=1", "enac.eps_kl=2.0"]
-TRAIN = ["train", "--config", "configs/quick.yaml", "--no-progress"] + sum((["--set", o] for o in OVR), [])
+TRAIN = ["train", "--config", "quick", "--no-progress"] + sum((["--set", o] for o in OVR), [])
 KILL_WINDOW_S = 4.0           # the rest of the run after checkpoint 1: ~1 s of updates and saves, then traces and figures
 RUNS_TIMEOUT_S = 900.0
 
@@ -261,7 +261,7 @@ def runs(orchestra):
 @pytest.fixture(scope="module")
 def trainer1():
     """A Trainer of the same config with train.seed=1 (an Episode and a TrainState template)."""
-    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR + ["train.seed=1"])
+    cfg = config.load("quick", OVR + ["train.seed=1"])
     return train.Trainer(cfg)
 
 
@@ -278,7 +278,7 @@ def _train_in_process(trainer, cfg, out, **kw):
 @pytest.fixture(scope="module")
 def run_a(trainer1, tmp_path_factory):
     """The uninterrupted reference run (seed 0), in-process, sharing trainer1's update program."""
-    cfg0 = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR)
+    cfg0 = config.load("quick", OVR)
     t0 = train.Trainer(cfg0)
     t0.update = trainer1.update
     return _train_in_process(t0, cfg0, tmp_path_factory.mktemp("inproc") / "a")
@@ -700,7 +700,7 @@ def test_resume_with_changed_key_refuses_listing_it_force_proceeds(runs, capsys)
     assert "config.yaml updated: train.eval_episodes 4 -> 2" in c.text(), c.describe()
     saved_c = config.load(runs.c / "config.yaml")
     assert saved_c.train.eval_episodes == 2
-    started = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR + ["train.checkpoint_every=10"])
+    started = config.load("quick", OVR + ["train.checkpoint_every=10"])
     assert config.diff(started, saved_c) == ["train.eval_episodes"]
     assert not (runs.c / "config.yaml.tmp").exists()
 

@@ -21,7 +21,7 @@ def _rows(run):
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    cfg = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR)
+    cfg = config.load("quick", OVR)
     base = tmp_path_factory.mktemp("runs")
     a = train.train(cfg, base / "a", progress=False)
     b = train.train(cfg, base / "b", progress=False, stop_after=1)   # "killed" after update 1
@@ -58,7 +58,7 @@ def test_resume_gives_the_same_theta_and_metrics(runs):
 
 def test_resume_refuses_changed_config(runs, tmp_path, capsys):
     cfg, a, b = runs
-    changed = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR + ["gait.speed=0.5"])
+    changed = config.load("quick", OVR + ["gait.speed=0.5"])
     with pytest.raises(config.ConfigError, match="gait.speed"):
         train.resume_config_check(a, changed, force=False)
     # force proceeds and rewrites the run's config.yaml (on a copy: run a is used below)
@@ -72,7 +72,7 @@ def test_resume_refuses_changed_config(runs, tmp_path, capsys):
 def test_init_from_and_eval(runs, tmp_path):
     cfg, a, b = runs
     # the same shapes and constants as run a (eps_kl baked into the update): the program is reused
-    cfg1 = config.load(config.PACKAGE_ROOT / "configs/quick.yaml", OVR + ["train.updates=1"])
+    cfg1 = config.load("quick", OVR + ["train.updates=1"])
     c = train.train(cfg1, tmp_path / "c", init_from=str(a), progress=False)
     assert len(_rows(c)) == 1
     cfg_a, tr, ts = train.load_run(a)
