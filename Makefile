@@ -5,10 +5,13 @@ STAMP := $(VENV)/.installed
 
 .PHONY: test train gait eval bench clean
 
-$(STAMP): pyproject.toml
+# exact versions from requirements.lock (Python 3.11, CPU), then the project itself: --no-deps
+# (nothing resolved again) and --no-build-isolation (built by the lock's setuptools, offline);
+# redone when the lock or pyproject.toml changes
+$(STAMP): requirements.lock pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e ".[test]"
+	$(BIN)/python -m pip install -q -r requirements.lock
+	$(BIN)/python -m pip install -q --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
 # one pytest process on purpose: modules reuse each other's compiled MJX programs through the
