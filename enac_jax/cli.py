@@ -1,4 +1,4 @@
-"""enac-jax command line: train | eval | plot | gait | bench | compare | generalise | render.
+"""enac-jax command line: train | eval | plot | gait | bench | compare | generalise.
 
 Bad input (config key, type, range, missing file, model without sole points, output folder not
 ours) is one line on stderr and exit status 2, with nothing written.
@@ -64,9 +64,6 @@ def _parser():
                     help="condition settings of generalise.Settings, e.g. push_force=20,0 "
                          "push_start=0.15 push_duration=0.1 step_length=0.3 speed=0.5 n_walk=10 "
                          "init_seed=1001 model_seed_offset=17")
-    r = sub.add_parser("render", help="video of the learned step (MuJoCo renderer)")
-    r.add_argument("--run", required=True)
-    r.add_argument("--out", default=None)
     return p
 
 
@@ -77,6 +74,12 @@ def _fail(msg: str) -> int:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["bench"]:
+        from .config import checkout_path
+        script = checkout_path("benchmarks/throughput.py")
+        if script is None:             # a non-editable install has no benchmarks/
+            return _fail("bench: benchmarks/throughput.py is not installed with the package; "
+                         "run it from a source checkout (pip install -e .)")
     from .runtime import configure
     configure()                        # compile cache and GPU compile flags, before JAX starts
     # mujoco.mjx prints "Failed to import warp" on STDOUT when MuJoCo Warp is absent; keep
@@ -86,11 +89,6 @@ def main(argv=None) -> int:
         import mujoco.mjx  # noqa: F401
     if argv[:1] == ["bench"]:          # pass every flag through to benchmarks/throughput.py
         import runpy
-        from .config import checkout_path
-        script = checkout_path("benchmarks/throughput.py")
-        if script is None:
-            return _fail("bench: benchmarks/throughput.py is not installed with the package; "
-                         "run it from a source checkout (pip install -e .)")
         sys.argv = ["throughput.py"] + argv[1:]
         runpy.run_path(str(script), run_name="__main__")
         return 0
@@ -119,7 +117,7 @@ def _load_cfg(path, overrides):
 
 def _dispatch(args) -> int:
     if args.cmd == "train":
-        from .run.trainer import resume_config_check, train
+        from .run.loop import resume_config_check, train
         if args.resume:
             run = Path(args.resume)
             from .config import ConfigError
@@ -138,7 +136,7 @@ def _dispatch(args) -> int:
     if args.cmd == "eval":
         if args.run and args.controller != "ctc":
             from .run.evaluate import evaluate_run
-            from .run.trainer import load_run
+            from .run.loop import load_run
             cfg, tr, ts = load_run(args.run)
             print(json.dumps(evaluate_run(cfg, tr, ts, heldout_model=not args.no_heldout_model), indent=1))
             return 0
@@ -163,8 +161,6 @@ def _dispatch(args) -> int:
         return 0
     if args.cmd == "gait":
         return _gait(args)
-    if args.cmd == "render":
-        return _render(args)
     if args.cmd == "compare":
         from .studies.compare import parse_grid, run_compare
         from .config import ConfigError
@@ -224,26 +220,6 @@ def _gait(args) -> int:
     (out / "gait.json").write_text(json.dumps(summary, indent=1))
     print(json.dumps(summary, indent=1))
     return 0
-
-
-def _render(args) -> int:
-    import os
-    from .config import ConfigError
-    run = Path(args.run)
-    if not (run / "enac_run.json").exists():
-        raise ConfigError(f"{run}: not an enac-jax run folder")
-    backend = os.environ.get("MUJOCO_GL", "egl")
-    try:
-        import mujoco
-        os.environ.setdefault("MUJOCO_GL", backend)
-        from .run.trainer import load_run
-        cfg, tr, ts = load_run(run)
-        renderer = mujoco.Renderer(tr.ep.mj_model, 240, 320)
-    except Exception as e:  # no EGL / OSMesa
-        return _fail(f"render: no headless OpenGL ({type(e).__name__}); install EGL (libegl1) or "
-                     "OSMesa (libosmesa6) and set MUJOCO_GL=egl or osmesa")
-    import imageio  # noqa: F401  (optional)
-    return _fail("render: frames rendered but no video writer; pip install imageio") if renderer else 2
 
 
 if __name__ == "__main__":

@@ -152,10 +152,13 @@ class ActorConfig:
 
 @dataclass(frozen=True)
 class RewardConfig:
-    # Fig. 4 breakpoints [m]; see fuzzy.RewardParams for the rationale of the defaults.
-    # Scaled to the errors CTC alone leaves on MEXONE (RMS ≈ 55 mm x, 24 mm y with the default
-    # mismatch): with HUGE at the sole's half-length most steps would score BAD and the return
-    # would carry no gradient.
+    # Fig. 4 breakpoints [m] (SMALL ends, MEDIUM peaks, HUGE starts; fuzzy.RewardParams describes
+    # the sets) and the GOOD level. These are the package's only reward defaults:
+    # fuzzy.RewardParams() takes them from here. The paper gives Fig. 4 without numbers. Sized
+    # first from MEXONE's sole (half-length 0.075 m, half-width 0.040 m: HUGE at about half of
+    # it, 0.040 / 0.020 m), then scaled to the errors CTC alone leaves on MEXONE (RMS ≈ 55 mm x,
+    # 24 mm y with the default mismatch): with HUGE at the sole's half-length most steps would
+    # score BAD and the return would carry no gradient.
     x_small: float = f(0.015, lo=0.0, lo_open=True)
     x_medium: float = f(0.040, lo=0.0, lo_open=True)
     x_huge: float = f(0.100, lo=0.0, lo_open=True)
@@ -196,7 +199,6 @@ class TrainConfig:
     updates: int = f(60, lo=1)
     seed: int = f(0, lo=0)
     checkpoint_every: int = f(10, lo=1)
-    eval_episodes: int = f(4, lo=1)
     learner: Literal["enac", "reinforce", "pi2", "pi2cma", "cmaes"] = "enac"
     # ENAC: rollout 0 of every batch runs the ACTOR mean (σ = 0) and is left out of the
     # statistics; its RMS ZMP error is the metric probe_rms_mm (the deterministic error of θ before
@@ -417,6 +419,20 @@ def _cross_checks(cfg: Config) -> None:
             f"gait.control_dt: {cfg.gait.control_dt} must equal sim.timestep * sim.substeps = {ctrl:g}")
 
 
+# Keys that configs and run folders written by earlier versions may hold but nothing reads any
+# more: dropped when a file is loaded (an old run folder's config.yaml still loads); `--set` of
+# one is an unknown key.
+_RETIRED = ("train.eval_episodes",)
+
+
+def _drop_retired(data: dict) -> dict:
+    for key in _RETIRED:
+        section, name = key.split(".")
+        if isinstance(data.get(section), dict):
+            data[section].pop(name, None)
+    return data
+
+
 def load(path: str | Path, overrides: list[str] | None = None) -> Config:
     """Load a config by name (``"quick"``: a packaged config) or YAML path, apply dotted
     overrides, validate."""
@@ -435,7 +451,7 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Config:
         raise ConfigError(f"{path}:{where} is not valid YAML") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: top level must be a mapping")
-    return from_dict(data, overrides)
+    return from_dict(_drop_retired(data), overrides)
 
 
 def to_dict(cfg) -> dict:

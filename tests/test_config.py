@@ -4,6 +4,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from enac_jax import config
 
@@ -17,6 +18,60 @@ def test_shipped_configs_load():
         assert cfg.gait.step_length == pytest.approx(0.40)
     assert config.load("paper").actor.layout == "paper"
     assert config.load("paper").enac.mode == "sequential"
+
+
+def test_configs_by_name_or_path(tmp_path, monkeypatch):
+    """A name is a packaged config; a path is a file (relative: the working folder, else the
+    package folder, so the pre-packaging spelling configs/quick.yaml still works)."""
+    assert config.config_names() == ["compare", "gpu", "paper", "quick"]
+    packaged = config.config_path("quick")
+    assert packaged == config.resource_path("configs/quick.yaml") and packaged.is_file()
+    monkeypatch.chdir(tmp_path)
+    assert config.config_path("configs/quick.yaml") == packaged
+    assert config.load("configs/quick.yaml") == config.load("quick") == config.load(packaged)
+    (tmp_path / "mine.yaml").write_text("gait: {speed: 0.5}\n")
+    assert config.config_path("mine.yaml") == Path("mine.yaml")
+    assert config.load("mine.yaml").gait.speed == 0.5
+    with pytest.raises(config.ConfigError) as e:
+        config.load("quik")
+    msg = str(e.value)
+    assert "\n" not in msg and "'quik'" in msg and "compare, gpu, paper, quick" in msg
+    with pytest.raises(config.ConfigError, match="not found"):
+        config.load("nowhere/quick.yaml")
+
+
+def test_model_path_default_and_old_run_folders(tmp_path, monkeypatch):
+    """model.path defaults to the packaged model; a run folder written before the packaging
+    (config.yaml: model.path models/mexone/scene.xml, train.eval_episodes) still loads."""
+    monkeypatch.chdir(tmp_path)
+    model = config.resource_path("models/mexone/scene.xml")
+    assert model.is_file() and model.parent.parent.parent == Path(config.__file__).parent
+    assert config.resolve_path(config.from_dict({}).model.path) == model
+    old = config.to_dict(config.load("quick"))
+    old["model"]["path"] = "models/mexone/scene.xml"
+    old["train"]["eval_episodes"] = 4                  # retired key, nothing read it
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(old, sort_keys=False))
+    cfg = config.load(tmp_path / "config.yaml")
+    assert cfg == config.load("quick") and config.resolve_path(cfg.model.path) == model
+    with pytest.raises(config.ConfigError, match="train.eval_episodes: unknown key"):
+        config.load("quick", ["train.eval_episodes=2"])
+
+
+def test_reward_defaults_are_the_configs():
+    """One place for the reward numbers: fuzzy.RewardParams() is the config's reward.*."""
+    from enac_jax.learn import fuzzy
+    p, r = fuzzy.RewardParams(), config.from_dict({}).reward
+    assert (p.x_small_end, p.x_medium_peak, p.x_huge_start, p.y_small_end, p.y_medium_peak,
+            p.y_huge_start, p.good) == (r.x_small, r.x_medium, r.x_huge, r.y_small, r.y_medium,
+                                        r.y_huge, r.good)
+
+
+def test_bench_without_checkout_one_line(monkeypatch, capsys):
+    from enac_jax import cli
+    monkeypatch.setattr(config, "checkout_path", lambda rel: None)
+    assert cli.main(["bench", "--batch", "4"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "benchmarks/throughput.py" in err[0]
 
 
 def test_dotted_override_and_types():
@@ -66,6 +121,7 @@ def test_cli_bad_input_exit_2_nothing_written(tmp_path):
         ("train", "--config", "quick", "--out", str(out), "--set", "gait.sped=1"),
         ("train", "--config", str(tmp_path / "missing.yaml"), "--out", str(out)),
         ("train", "--config", "quick", "--out", str(out), "--set", "model.path=nowhere.xml"),
+        ("train", "--config", "quik", "--out", str(out)),
     ]
     for args in cases:
         r = _cli(*args)

@@ -28,6 +28,8 @@ from flax import linen as nn
 from flax import struct
 from jax.flatten_util import ravel_pytree
 
+from ..config import RewardConfig as _RewardConfig
+
 __all__ = [
     "triangular",
     "RewardParams",
@@ -141,20 +143,10 @@ class RewardParams:
     true, and beyond ``huge_start`` only HUGE is active (r = BAD there).  Requires
     0 ≤ small_end ≤ medium_peak ≤ huge_start.
 
-    Defaults (the paper gives Fig. 4 without numbers).  They are tied to the sole of a ~1 m,
-    8.4 kg humanoid like MEXONE: length ≈ 0.15 m (x, sagittal), width ≈ 0.08 m (y, lateral);
-    the ZMP must stay inside the support polygon, and a deviation of about half the half-size of
-    the sole from the nominal ZMP is taken as "near fall" (HUGE):
-
-    * x: half-length 0.075 m → huge_start = 0.040 m (≈ 0.075 / 2); medium_peak = 0.020 m;
-      small_end = 0.010 m (≈ 1 cm, well inside the tracking accuracy one expects from CTC).
-    * y: half-width 0.040 m → huge_start = 0.020 m; medium_peak = 0.010 m; small_end = 0.005 m
-      (the same fractions of the half-size as in x, hence tighter).
-
-    Against the contact polygon of ``models/mexone`` (sole sensors at x ∈ [−0.05, +0.06],
-    y ∈ [−0.03, +0.03] about the sole centre) HUGE starts at 80 % (x, heel side) and 67 % (y)
-    of the way to the edge, i.e. while the ZMP is still inside with a margin, which is where a
-    "near fall" signal is useful; ``configs``/``config.py`` may override these numbers.
+    Defaults: the breakpoints and GOOD are :class:`enac_jax.config.RewardConfig`'s defaults (the
+    config's ``reward.*`` keys, one place for the numbers; the rationale is written there), so
+    ``RewardParams()`` is the reward a run with the default config trains on
+    (x: 0.015 / 0.040 / 0.100 m, y: 0.010 / 0.025 / 0.060 m).
 
     Output singletons (Fig. 4, "reinforcement"): EXCELLENT = 0, GOOD = −0.5, BAD = −1.
     Monotonicity of r in |Δx|, |Δy| requires BAD ≤ GOOD ≤ EXCELLENT.
@@ -166,14 +158,14 @@ class RewardParams:
     in the MEDIUM band -- r rises by up to ~0.01 there -- so it is not the default).
     """
 
-    x_small_end: float = 0.010
-    x_medium_peak: float = 0.020
-    x_huge_start: float = 0.040
-    y_small_end: float = 0.005
-    y_medium_peak: float = 0.010
-    y_huge_start: float = 0.020
+    x_small_end: float = _RewardConfig.x_small
+    x_medium_peak: float = _RewardConfig.x_medium
+    x_huge_start: float = _RewardConfig.x_huge
+    y_small_end: float = _RewardConfig.y_small
+    y_medium_peak: float = _RewardConfig.y_medium
+    y_huge_start: float = _RewardConfig.y_huge
     excellent: float = 0.0
-    good: float = -0.5
+    good: float = _RewardConfig.good
     bad: float = -1.0
     tnorm: str = struct.field(pytree_node=False, default="product")
 
