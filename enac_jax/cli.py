@@ -11,11 +11,14 @@ import sys
 from pathlib import Path
 
 
+CFG_HELP = "a packaged config by name (compare, gpu, paper, quick) or a YAML file"
+
+
 def _parser():
     p = argparse.ArgumentParser(prog="enac-jax", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
     t = sub.add_parser("train", help="train the compensator with ENAC")
-    t.add_argument("--config", default="quick")
+    t.add_argument("--config", default="quick", help=CFG_HELP)
     t.add_argument("--out", default=None, help="run folder (default runs/<config name>)")
     t.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     t.add_argument("--resume", default=None, metavar="DIR", help="continue a run to train.updates")
@@ -25,7 +28,7 @@ def _parser():
     t.add_argument("--no-progress", action="store_true")
     e = sub.add_parser("eval", help="evaluate a run (or CTC alone) and print JSON")
     e.add_argument("--run", default=None)
-    e.add_argument("--config", default=None)
+    e.add_argument("--config", default=None, help=CFG_HELP)
     e.add_argument("--controller", choices=["ctc", "learned"], default=None)
     e.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     e.add_argument("--out", default=None, help="folder for the CTC figures (eval --controller ctc)")
@@ -33,13 +36,13 @@ def _parser():
     pl = sub.add_parser("plot", help="redraw a run's figures from its files")
     pl.add_argument("--run", required=True)
     g = sub.add_parser("gait", help="write the reference gait figure and JSON summary")
-    g.add_argument("--config", default="paper")
+    g.add_argument("--config", default="paper", help=CFG_HELP)
     g.add_argument("--out", default="runs/gait")
     g.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     b = sub.add_parser("bench", help="throughput benchmark (benchmarks/throughput.py)")
     b.add_argument("args", nargs=argparse.REMAINDER)
     c = sub.add_parser("compare", help="every learner over several seeds, same rollout budget")
-    c.add_argument("--config", default="compare")
+    c.add_argument("--config", default="compare", help=CFG_HELP)
     c.add_argument("--out", default="runs/compare")
     c.add_argument("--learners", default=None, help="comma list (default: compare.learners)")
     c.add_argument("--policies", default=None, help="fuzzy,rbf (default: compare.policies)")
@@ -142,7 +145,7 @@ def _dispatch(args) -> int:
             return 0
         from .config import ConfigError
         if not args.config:
-            raise ConfigError("eval: give --run DIR, or --config FILE --controller ctc")
+            raise ConfigError("eval: give --run DIR, or --config NAME|FILE --controller ctc")
         cfg = _load_cfg(args.config, args.overrides)
         from .run.evaluate import ctc_summary
         s, traj, tr = ctc_summary(cfg)

@@ -1,11 +1,13 @@
 """Typed, frozen configuration schema.
 
-One YAML file per experiment (``configs/*.yaml``) is parsed into :class:`Config`; dotted
+One YAML file per experiment is parsed into :class:`Config` (a packaged one by name,
+``load("quick")`` = ``enac_jax/configs/quick.yaml``, or any file by path); dotted
 overrides from the command line (``--set gait.speed=0.5``) are applied on top. Every key is
 checked: an unknown key, a wrong type or an out-of-range value raises :class:`ConfigError`
 whose message is one line naming the key; the CLI prints it and exits with status 2.
 
-Defaults here are the package's defaults; ``configs/paper.yaml`` spells out the paper's setting.
+Defaults here are the package's defaults; the ``paper`` config spells out the paper's setting.
+The packaged files (MEXONE model, configs) are found through :func:`resource_path`.
 Where the paper is silent the chosen value is explained in a comment.
 """
 from __future__ import annotations
