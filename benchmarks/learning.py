@@ -47,8 +47,6 @@ def parse_args(argv=None):
     a = p.parse_args(argv)
     if not 0 < a.target_frac < 1:
         p.error("--target-frac: must be in (0, 1)")
-    if not Path(a.config).is_file():
-        p.error(f"--config: {a.config}: no such file")
     return a
 
 
@@ -71,7 +69,8 @@ def main(argv=None) -> int:
     import numpy as np
 
     from enac_jax.config import ConfigError, load
-    from enac_jax.run.trainer import Trainer, _to_py
+    from enac_jax.run.loop import host_metrics
+    from enac_jax.run.trainer import Trainer
 
     try:
         cfg = load(a.config, a.overrides + ["train.probe=true"])
@@ -92,7 +91,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     tr = Trainer(cfg)
     ts = tr.init_state()
-    dev = tr.ep._fixed_dev
+    nominal = tr.ep.params.nominal()
     k0 = jax.random.PRNGKey(0)
     t_setup = time.perf_counter() - t0
     res = dict(complete=False, config=a.config, overrides=a.overrides, device=str(jax.devices()[0]),
@@ -108,7 +107,7 @@ def main(argv=None) -> int:
     for u in range(max_updates):
         tu = time.perf_counter()
         ts, m = tr.update(ts)
-        m = _to_py(jax.device_get(m))
+        m = host_metrics(jax.device_get(m))
         t_upd = time.perf_counter() - tu
         # the probe of update u measured θ after u steps, i.e. u·batch rollouts of learning
         row = dict(update=u, rollouts=u * tr.batch, update_s=round(t_upd, 3),
@@ -126,7 +125,7 @@ def main(argv=None) -> int:
             break
     # one episode at batch 1 (compiled once here, outside the measured time-to-target)
     one = lambda: jax.block_until_ready(tr.evaluate(ts.theta, k0, mode="stochastic", record=False,
-                                                     n=1, deviation=dev))
+                                                     n=1, params=nominal))
     one()
     times = []
     for _ in range(3):

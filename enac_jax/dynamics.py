@@ -77,6 +77,7 @@ __all__ = [
     "point_jacobian",
     "forward_kinematics",
     "perturbed",
+    "inertial_errors",
     "JNT_FREE",
     "JNT_BALL",
     "JNT_SLIDE",
@@ -710,6 +711,28 @@ def point_jacobian(rb: RigidBodyModel, qpos, body_id, point_local):
 # ------------------------------------------------------------------ estimation
 
 
+def inertial_errors(nbody: int, mass_rel: float = 0.0, com_rel: float = 0.0,
+                    inertia_rel: float = 0.0, seed: int | None = None):
+    """Relative errors (dm, dc, dI), each of shape (nbody,), of an *estimated* model's link
+    masses, CoM offsets and inertias; the world body (index 0) gets none.
+
+    ``seed=None``: every body gets +mass_rel, +com_rel, +inertia_rel. An integer ``seed``: each
+    body's errors are drawn uniformly in [−rel, +rel] with ``numpy.random.default_rng(seed)``,
+    one array of ``nbody`` values per quantity in the order dm, dc, dI (the world's draw is then
+    zeroed). The one generator of model errors: :func:`perturbed` and
+    :func:`enac_jax.biped.controller.estimated_inertia` both use it, so a seed means the same
+    estimated model everywhere.
+    """
+    if seed is None:
+        dm, dc, dI = (np.full(nbody, float(r)) for r in (mass_rel, com_rel, inertia_rel))
+    else:
+        rng = np.random.default_rng(seed)
+        dm, dc, dI = (rng.uniform(-abs(r), abs(r), nbody) for r in (mass_rel, com_rel, inertia_rel))
+    for e in (dm, dc, dI):
+        e[0] = 0.0
+    return dm, dc, dI
+
+
 def perturbed(
     rb: RigidBodyModel,
     mass_rel: float = 0.0,
@@ -732,24 +755,14 @@ def perturbed(
     (a fixed error of the same sign for all bodies). With an integer ``seed``
     each body's ``dm, dc, dI`` are drawn independently and uniformly from
     ``[-mass_rel, mass_rel]``, ``[-com_rel, com_rel]``,
-    ``[-inertia_rel, inertia_rel]`` using ``numpy.random.default_rng(seed)``
-    (drawn in that order, one array of ``nbody - 1`` values each), so a seed
-    reproduces the same model. Computed host-side with numpy; the result's
-    array leaves are numpy float64.
+    ``[-inertia_rel, inertia_rel]`` by :func:`inertial_errors`, the same draws
+    as the episode's estimated model, so a seed reproduces the same model.
+    Computed host-side with numpy; the result's array leaves are numpy float64.
     """
-    nb = rb.nbody
     mass = np.array(rb.body_mass, dtype=np.float64, copy=True)
     ipos = np.array(rb.body_ipos, dtype=np.float64, copy=True)
     inertia = np.array(rb.body_inertia, dtype=np.float64, copy=True)
-    if seed is None:
-        dm = np.full(nb - 1, float(mass_rel))
-        dc = np.full(nb - 1, float(com_rel))
-        dI = np.full(nb - 1, float(inertia_rel))
-    else:
-        rng = np.random.default_rng(seed)
-        dm = rng.uniform(-abs(mass_rel), abs(mass_rel), nb - 1)
-        dc = rng.uniform(-abs(com_rel), abs(com_rel), nb - 1)
-        dI = rng.uniform(-abs(inertia_rel), abs(inertia_rel), nb - 1)
+    dm, dc, dI = (e[1:] for e in inertial_errors(rb.nbody, mass_rel, com_rel, inertia_rel, seed))
     if np.any(dm <= -1.0) or np.any(dI <= -1.0):
         raise ValueError("relative mass/inertia errors must be > -1")
     mass[1:] *= 1.0 + dm

@@ -82,6 +82,26 @@ def test_grad_log_prob_matches_finite_difference(layout):
         np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-7)
 
 
+@pytest.mark.parametrize("layout", ["paper", "full"])
+def test_sample_with_score_is_the_sam_action_and_its_score(layout):
+    """The rollouts' sampler: u = μ + σε and its score equal grad_log_prob at that u (float64),
+    and a zero noise scale gives the mean action with the same score formula."""
+    with jax.enable_x64(True):
+        apply_fn, theta = _actor(layout)
+        rng = np.random.default_rng(3)
+        theta = theta + 0.05 * jnp.asarray(rng.normal(size=theta.shape))
+        x = np.array([0.011, -0.006])
+        sigma, eps = 0.3, jnp.asarray(rng.normal(size=6))
+        u, g = jax.jit(lambda th: policy.sample_with_score(apply_fn, th, x, sigma, eps))(theta)
+        mu = np.asarray(apply_fn(theta, x))
+        np.testing.assert_allclose(np.asarray(u), mu + sigma * np.asarray(eps), rtol=0, atol=1e-15)
+        ref = policy.grad_log_prob(apply_fn, theta, x, u, sigma)
+        np.testing.assert_allclose(np.asarray(g), np.asarray(ref), rtol=1e-9, atol=1e-12)
+        u0, g0 = policy.sample_with_score(apply_fn, theta, x, sigma, eps, noise=0.0 * eps)
+        np.testing.assert_allclose(np.asarray(u0), mu, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(np.asarray(g0), np.asarray(g), rtol=1e-12, atol=1e-14)
+
+
 def test_grad_log_prob_episode_sum_and_episode_score():
     with jax.enable_x64(True):
         apply_fn, theta = _actor("full")

@@ -34,35 +34,46 @@ from mujoco import mjx
 from mujoco.mjx._src import math as mjx_math
 from mujoco.mjx._src import smooth
 from mujoco.mjx._src import support
+from flax import struct
+
+from ..dynamics import inertial_errors
 
 from .robot import RobotSpec
 
 
 # --------------------------------------------------------------------------- estimated model
-def estimated_model(m: mujoco.MjModel, mass_rel=0.0, com_rel=0.0, inertia_rel=0.0,
-                    seed: int | None = None) -> mujoco.MjModel:
-    """A copy of ``m`` with link masses, CoM offsets and inertias off by relative errors.
+@struct.dataclass
+class EstimatedInertia:
+    """The inertial parameters of the *estimated* model (the paper's Ĥ, ĥ of §3.1): link masses
+    (nbody,), CoM offsets in the body frames (nbody, 3), principal inertias (nbody, 3). The
+    estimated model is the true one with these three arrays replaced (same tree, same
+    kinematics), so a model error is a value, and a batch of them vmaps."""
+    mass: jax.Array
+    ipos: jax.Array
+    inertia: jax.Array
 
-    seed None: every link gets +mass_rel, +com_rel, +inertia_rel (fixed errors);
-    seed int: each link's error is drawn uniformly in [−rel, +rel] (numpy default_rng(seed)).
-    The world body is untouched. This is the paper's "estimated values" Ĥ, ĥ (§3.1).
-    """
-    mh = copy.deepcopy(m)
-    nb = m.nbody
-    if seed is None:
-        dm = np.full(nb, mass_rel)
-        dc = np.full(nb, com_rel)
-        di = np.full(nb, inertia_rel)
-    else:
-        rng = np.random.default_rng(seed)
-        dm = rng.uniform(-mass_rel, mass_rel, nb)
-        dc = rng.uniform(-com_rel, com_rel, nb)
-        di = rng.uniform(-inertia_rel, inertia_rel, nb)
-    dm[0] = dc[0] = di[0] = 0.0
-    mh.body_mass[:] = m.body_mass * (1 + dm)
-    mh.body_ipos[:] = m.body_ipos * (1 + dc)[:, None]
-    mh.body_inertia[:] = m.body_inertia * (1 + di)[:, None]
-    return mh
+    def apply(self, mx):
+        """The estimated MJX model: ``mx`` with these inertial parameters."""
+        return mx.replace(body_mass=self.mass, body_ipos=self.ipos, body_inertia=self.inertia)
+
+    def to_mujoco(self, m: mujoco.MjModel) -> mujoco.MjModel:
+        """A copy of the MuJoCo model ``m`` carrying these parameters (for MuJoCo C)."""
+        mh = copy.deepcopy(m)
+        mh.body_mass[:] = np.asarray(self.mass, np.float64)
+        mh.body_ipos[:] = np.asarray(self.ipos, np.float64)
+        mh.body_inertia[:] = np.asarray(self.inertia, np.float64)
+        return mh
+
+
+def estimated_inertia(m: mujoco.MjModel, mass_rel=0.0, com_rel=0.0, inertia_rel=0.0,
+                      seed: int | None = None, dtype=jnp.float32) -> EstimatedInertia:
+    """Link masses, CoM offsets and inertias of ``m`` off by relative errors
+    (:func:`enac_jax.dynamics.inertial_errors`: fixed with ``seed=None``, else drawn per link in
+    [−rel, +rel]); the world body is untouched."""
+    dm, dc, di = inertial_errors(m.nbody, mass_rel, com_rel, inertia_rel, seed)
+    return EstimatedInertia(mass=jnp.asarray(m.body_mass * (1 + dm), dtype),
+                            ipos=jnp.asarray(m.body_ipos * (1 + dc)[:, None], dtype),
+                            inertia=jnp.asarray(m.body_inertia * (1 + di)[:, None], dtype))
 
 
 # --------------------------------------------------------------------------- gains
@@ -201,10 +212,6 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
     return projected
 
 
-def apply_limits(spec: RobotSpec, tau, scale=1.0):
-    lim = jnp.asarray(np.where(np.isfinite(spec.torque_limit), spec.torque_limit, 1e9)) * scale
-    return jnp.clip(tau, -lim, lim)
-
-
-__all__ = ["estimated_model", "make_gains", "computed_torque", "estimated_rne", "position_error",
-           "desired_acceleration", "apply_limits", "contact_jacobian", "stance_torque", "mjx"]
+__all__ = ["EstimatedInertia", "estimated_inertia", "make_gains", "computed_torque",
+           "estimated_rne", "position_error", "desired_acceleration", "contact_jacobian",
+           "stance_torque"]

@@ -1,20 +1,26 @@
-"""The episode: one two-phase step of MEXONE under CTC + compensator, as pure JAX functions
-(or ``gait.window_steps`` consecutive steps: the stance sole of the contact model and of the
-closed-form stance rows then follows the reference's per-sample ``stance``).
+"""The episode: one two-phase step of MEXONE under CTC + compensator (or ``gait.window_steps``
+consecutive steps: the stance sole of the contact model and of the closed-form stance rows then
+follows the reference's per-sample ``stance``), as data plus pure functions.
 
-``Episode(cfg)`` builds (once, in Python) the MuJoCo/MJX models (true and estimated), the
-reference gait and the gains; its methods are pure functions of arrays:
-
-* ``reset(key) -> EnvState``: the reference's first state plus the initial deviations of the leg
-  joint angles and velocities (the same in every episode, as the paper's §4, or drawn per episode:
-  ``init.mode``); the base is shifted vertically so the stance sole stays on the floor.
-* ``step(state, u) -> (state, out)``: P1 (eq. 3) + the compensation torques u on the six
-  compensation joints → actuators → MJX step(s) → sole forces → ZMP deviation → reward. A fall
-  (base too low or tilted, a non-foot body near the floor) or a non-finite state ends the episode:
-  the state is frozen at its last finite value and ``done`` is set; NaN never propagates.
-* ``rollout(theta, key, ...)``: ``lax.scan`` over the window with the SAM policy (eq. 4), and the
-  ENAC statistics ψ = Σ γᵏ ∇θ log π(u_k|x_k) and R = Σ γᵏ r_k accumulated inside the scan.
-  Batch with ``jax.vmap`` over keys.
+* :class:`EnvParams` (a pytree) holds everything an experimental condition changes: the reference
+  tables, the gains and torque limits, the estimated model's inertial parameters (the model
+  error), the initial deviation, the push, the stance schedule. A condition is an ``EnvParams``
+  value (:meth:`Episode.condition`), a batch of conditions is a batched ``EnvParams`` under
+  ``jax.vmap``; nothing is copied or patched.
+* :class:`Episode` holds what fixes the compiled program: the true MuJoCo / MJX model, the robot's
+  index maps, the controller and contact options of the config, the window's length and whether
+  its stance sole alternates. ``Episode(cfg).params`` is the config's own condition.
+* ``reset(params, key) -> EnvState``: the reference's first state plus the initial deviation of the
+  leg joint angles and velocities (``params.init_dev``, or drawn from ``key`` when
+  ``params.init_random``); the base is shifted vertically so the stance sole stays on the floor.
+* ``step(params, state, u, reward_fn) -> (state, out)``: P1 (eq. 3) + the compensation torques u on
+  the six compensation joints → actuators → MJX step(s) → sole forces → ZMP deviation → reward. A
+  fall (base too low or tilted, a non-foot body near the floor) or a non-finite state ends the
+  episode: the state is frozen at its last finite value and ``done`` is set; NaN never propagates.
+* ``rollout(params, key, ...)``: ``lax.scan`` over the window with the SAM policy (eq. 4; the
+  caller passes the ACTOR, σ(r̂) and the sampler with its score, so the biped does not import
+  the learners), accumulating the ENAC statistics ψ = Σ γᵏ ∇θ log π(u_k|x_k) and R = Σ γᵏ r_k.
+  Batch with ``jax.vmap`` over keys (and over params for a sweep of conditions).
 """
 from __future__ import annotations
 
@@ -61,12 +67,12 @@ class EpisodeStats:
     sig: jax.Array        # sum of the SAM σ over the steps
 
 
-def _zeros_stats(dtype):
+def zero_stats(dtype):
     z = jnp.zeros((), dtype)
     return EpisodeStats(n=z, sx2=z, sy2=z, max_x=z, max_y=z, inside=z, qerr2=z, verr2=z, ret=z, sig=z)
 
 
-def _accumulate(st: EpisodeStats, out: dict, sigma) -> EpisodeStats:
+def accumulate(st: EpisodeStats, out: dict, sigma) -> EpisodeStats:
     """The episode's running statistics after one control step's outputs ``out`` (Episode.step)."""
     dz = out["dzmp"]
     lf = out["live"].astype(jnp.float32)
@@ -79,7 +85,57 @@ def _accumulate(st: EpisodeStats, out: dict, sigma) -> EpisodeStats:
         ret=st.ret + out["r"], sig=st.sig + lf * sigma)
 
 
+@struct.dataclass
+class EnvParams:
+    """Everything an experimental condition changes, as arrays (a pytree; vmap a batch of them).
+
+    Reference tables over the window's H control samples: ``q0`` (H, nq), ``dq0``, ``ddq0``
+    (H, nv), nominal sole forces ``F0`` (H, 8), planned contacts ``contact`` (H, 2), gait phase
+    ``phase`` (H,) (1 = double support), stance sole ``stance`` (H,) (0 right, 1 left);
+    ``sole_z0``: the height the first stance sole starts at (plan minus the static penetration).
+    Controller: ``kp``, ``kv`` (nv,), ``torque_limit`` (nu,). Model error: ``hat``, the estimated
+    model's inertial parameters. Initial state: ``init_dev`` = (Δq, Δq̇) of the leg joints,
+    used when ``init_random`` is false; else drawn uniformly in ±``init_scale`` = (joint, velocity)
+    from the reset key. Push: the world wrench ``push_force`` (nbody, 6) on while the control step
+    k is in [``push_window[0]``, ``push_window[1]``) (an empty window: no push).
+    """
+    q0: jax.Array
+    dq0: jax.Array
+    ddq0: jax.Array
+    F0: jax.Array
+    contact: jax.Array
+    phase: jax.Array
+    stance: jax.Array
+    sole_z0: jax.Array
+    kp: jax.Array
+    kv: jax.Array
+    torque_limit: jax.Array
+    hat: ctl.EstimatedInertia
+    init_dev: tuple
+    init_random: jax.Array
+    init_scale: jax.Array
+    push_force: jax.Array
+    push_window: jax.Array
+
+    @property
+    def horizon(self) -> int:
+        return self.q0.shape[-2]
+
+    def at_deviation(self, deviation) -> "EnvParams":
+        """This condition from the initial deviation ``deviation`` = (Δq, Δq̇), every episode."""
+        dq, dv = deviation
+        return self.replace(init_dev=(jnp.asarray(dq, jnp.float32), jnp.asarray(dv, jnp.float32)),
+                            init_random=jnp.zeros((), bool))
+
+    def nominal(self) -> "EnvParams":
+        """This condition from its fixed initial deviation (``init_dev``), whatever ``init.mode``."""
+        return self.replace(init_random=jnp.zeros((), bool))
+
+
 class Episode:
+    """The program-fixing part of the episode (see the module docstring); ``self.params`` is the
+    config's condition. Methods are pure functions of their array arguments."""
+
     def __init__(self, cfg: Config, reference=None):
         self.cfg = cfg
         path = resolve_path(cfg.model.path)
@@ -91,88 +147,96 @@ class Episode:
             m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_LIMIT)
         self.mj_model = m
         spec = robot_spec(m, cfg.model.compensation_joints, source=str(path))
-        me = cfg.model_error
-        self.mj_model_hat = ctl.estimated_model(
-            m, me.mass_rel, me.com_rel, me.inertia_rel, seed=me.seed if me.random else None)
         dev = distributed.model_device()     # this process's own device in a multi-process run
         self.mx = mjx.put_model(m, device=dev)
-        self.mx_hat = mjx.put_model(self.mj_model_hat, device=dev)
         self.spec = spec.with_contacts(self.mx, m)
         self.ref = reference if reference is not None else build_reference(m, spec, cfg.gait)
         self.gains = ctl.make_gains(self.spec, cfg.controller.gains)
         self.horizon = self.ref.horizon
         r = self.ref
-        f32 = jnp.float32
-        self._q0 = jnp.asarray(r.q0, f32)
-        self._dq0 = jnp.asarray(r.dq0, f32)
-        self._ddq0 = jnp.asarray(r.ddq0, f32)
-        self._F0 = jnp.asarray(r.F0.reshape(r.horizon, 8), f32)
-        self._contact = jnp.asarray(r.contact, f32)
-        self._phase = jnp.asarray(r.phase, jnp.int32)
-        self._kp = jnp.asarray(self.gains.kp, f32)
-        self._kv = jnp.asarray(self.gains.kv, f32)
         sp = self.spec
-        self._comp_dof = jnp.asarray(sp.joint_dof[sp.comp_index])
+        self.comp_dof = jnp.asarray(sp.joint_dof[sp.comp_index])
         legs = sp.leg_index.reshape(-1)
-        self._leg_q = jnp.asarray(sp.joint_qpos[legs])
-        self._leg_v = jnp.asarray(sp.joint_dof[legs])
-        pos_joints = [i for i in legs if i not in set(sp.comp_index.tolist())]
+        self.leg_q = jnp.asarray(sp.joint_qpos[legs])
+        self.leg_v = jnp.asarray(sp.joint_dof[legs])
+        comp = set(sp.comp_index.tolist())
+        pos_joints = [i for i in legs if i not in comp]
         self._pos_q = jnp.asarray(sp.joint_qpos[pos_joints])
-        self._pos_v = jnp.asarray(sp.joint_dof[pos_joints])
         self._comp_q = jnp.asarray(sp.joint_qpos[sp.comp_index])
         self._comp_v = jnp.asarray(sp.joint_dof[sp.comp_index])
+        feet = set(sp.foot_bodies.tolist())
         foot_tree = set()
         for b in range(m.nbody):
             a = b
             while a > 0:
-                if a in set(sp.foot_bodies.tolist()):
+                if a in feet:
                     foot_tree.add(b)
                     break
                 a = int(m.body_parentid[a])
         self._check_bodies = jnp.asarray([b for b in range(1, m.nbody) if b not in foot_tree])
+        # the first step's stance sole; a one-step window keeps it static in step() (the program
+        # then has no per-sample stance lookup), a multi-step window reads params.stance
         self.stance = 0 if r.info["stance"] == "right" else 1
-        # stance sole per control sample (gait.window_steps > 1: it alternates step by step);
-        # a one-step window keeps the static self.stance in step(), the program as before
         st_k = getattr(r, "stance", None)
         st_k = np.full(r.horizon, self.stance) if st_k is None else np.asarray(st_k)
-        self._dynamic_stance = bool(np.any(st_k != self.stance))
-        self._stance = jnp.asarray(st_k, jnp.int32)
-        rng = np.random.default_rng(cfg.init.seed)
-        self._fixed_dev = (jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.joint_dev, f32),
-                           jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.vel_dev, f32))
+        self.dynamic_stance = bool(np.any(st_k != self.stance))
         self._weight = float(self.spec.mass * 9.81)
-        self._lim = jnp.asarray(np.where(np.isfinite(sp.torque_limit), sp.torque_limit, 1e9)
-                                * cfg.controller.torque_limit_scale, f32)
         self._d0 = mjx.make_data(self.mx, device=dev)
-        # optional push on the trunk (config push.*): a constant world-frame force on the base
-        # body's centre of mass while s.k·control_dt ∈ [start, start + duration); None (default):
-        # step() is traced exactly as without the feature
-        pc = cfg.push
-        self._push = None
+        f32 = jnp.float32
+        rng = np.random.default_rng(cfg.init.seed)
+        fixed_dev = (jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.joint_dev, f32),
+                     jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.vel_dev, f32))
+        me = cfg.model_error
+        self.params = EnvParams(
+            q0=jnp.asarray(r.q0, f32), dq0=jnp.asarray(r.dq0, f32), ddq0=jnp.asarray(r.ddq0, f32),
+            F0=jnp.asarray(r.F0.reshape(r.horizon, 8), f32), contact=jnp.asarray(r.contact, f32),
+            phase=jnp.asarray(r.phase, jnp.int32), stance=jnp.asarray(st_k, jnp.int32),
+            sole_z0=jnp.asarray(float(r.feet[0, self.stance, 2]) - cfg.init.sole_penetration, f32),
+            kp=jnp.asarray(self.gains.kp, f32), kv=jnp.asarray(self.gains.kv, f32),
+            torque_limit=jnp.asarray(np.where(np.isfinite(sp.torque_limit), sp.torque_limit, 1e9)
+                                     * cfg.controller.torque_limit_scale, f32),
+            hat=ctl.estimated_inertia(m, me.mass_rel, me.com_rel, me.inertia_rel,
+                                      seed=me.seed if me.random else None),
+            init_dev=fixed_dev, init_random=jnp.asarray(cfg.init.mode == "random"),
+            init_scale=jnp.asarray([cfg.init.joint_dev, cfg.init.vel_dev], f32),
+            **self._push_arrays(cfg.push))
+
+    # ------------------------------------------------------------------ conditions
+    def _push_arrays(self, pc) -> dict:
+        """``push_force``, ``push_window`` of a push config: a constant world-frame force on the
+        base body's centre of mass while k·control_dt ∈ [start, start + duration)."""
+        xf = np.zeros((self.mj_model.nbody, 6), np.float32)
+        window = np.zeros(2, np.int32)
         if pc.duration > 0 and any(v != 0.0 for v in pc.force):
-            xf = np.zeros((m.nbody, 6), np.float32)
             xf[self.spec.base_body, :2] = pc.force
-            dt = cfg.gait.control_dt
+            dt = self.cfg.gait.control_dt
             k0 = int(round(pc.start / dt))
-            self._push = (jnp.asarray(xf, self._d0.xfrc_applied.dtype), k0,
-                          k0 + max(1, int(round(pc.duration / dt))))
+            window[:] = (k0, k0 + max(1, int(round(pc.duration / dt))))
+        return dict(push_force=jnp.asarray(xf, self._d0.xfrc_applied.dtype),
+                    push_window=jnp.asarray(window))
 
-    def policy(self, actor_apply):
-        """act(θ, x, k): the ACTOR at control step k. Multi-step windows with ``actor.mirror``: on
-        a step whose stance sole is not the first step's, the input is (Δx, −Δy) and the six
-        torques are swapped right_* ↔ left_*; otherwise (and always in a one-step window) it is
-        ``actor_apply(θ, x)``."""
-        if not (self._dynamic_stance and self.cfg.actor.mirror):
-            return lambda th, x, k: actor_apply(th, x)
-        perm, flip = self._mirror_perm(), jnp.asarray([1.0, -1.0], jnp.float32)
+    def condition(self, params: EnvParams | None = None, *, deviation=None, model_error=None,
+                  push=None) -> EnvParams:
+        """``params`` (default: the config's) with another initial deviation (Δq, Δq̇), model
+        error (a ``model_error`` config section: the estimated model it draws) or push (a
+        ``push`` config section). The result runs in the same compiled programs."""
+        p = self.params if params is None else params
+        if deviation is not None:
+            p = p.at_deviation(deviation)
+        if model_error is not None:
+            me = model_error
+            p = p.replace(hat=ctl.estimated_inertia(self.mj_model, me.mass_rel, me.com_rel,
+                                                    me.inertia_rel,
+                                                    seed=me.seed if me.random else None))
+        if push is not None:
+            p = p.replace(**self._push_arrays(push))
+        return p
 
-        def act(th, x, k):
-            mir = self._stance[jnp.minimum(k, self.horizon - 1)] != self.stance
-            u = actor_apply(th, jnp.where(mir, x * flip, x))
-            return jnp.where(mir, u[perm], u)
-        return act
+    def estimated_mj_model(self, params: EnvParams | None = None) -> mujoco.MjModel:
+        """The estimated model of ``params`` as a MuJoCo model (for MuJoCo C baselines)."""
+        return (self.params if params is None else params).hat.to_mujoco(self.mj_model)
 
-    def _mirror_perm(self):
+    def mirror_perm(self):
         """Index permutation of the six compensation torques swapping right_* and left_*."""
         names = list(self.spec.comp_names)
         swap = lambda n: ("left_" + n[6:] if n.startswith("right_") else
@@ -183,31 +247,44 @@ class Episode:
             raise ConfigError("actor.mirror: model.compensation_joints must pair right_*/left_* "
                               "joints (or set actor.mirror=false)") from None
 
-    # ------------------------------------------------------------------ reset
-    def initial_deviation(self, key):
-        c = self.cfg.init
-        if c.mode == "fixed":
-            return self._fixed_dev
-        k1, k2 = jax.random.split(key)
-        n = self._leg_q.shape[0]
-        return (jax.random.uniform(k1, (n,), minval=-1, maxval=1) * c.joint_dev,
-                jax.random.uniform(k2, (n,), minval=-1, maxval=1) * c.vel_dev)
+    def policy(self, actor_apply):
+        """act(params, θ, x, k): the ACTOR at control step k. Multi-step windows with
+        ``actor.mirror``: on a step whose stance sole is not the first step's, the input is
+        (Δx, −Δy) and the six torques are swapped right_* ↔ left_*; otherwise (and always in a
+        one-step window) it is ``actor_apply(θ, x)``."""
+        if not (self.dynamic_stance and self.cfg.actor.mirror):
+            return lambda params, th, x, k: actor_apply(th, x)
+        perm, flip = self.mirror_perm(), jnp.asarray([1.0, -1.0], jnp.float32)
 
-    def reset(self, key, deviation=None) -> EnvState:
-        dq, dv = self.initial_deviation(key) if deviation is None else deviation
-        qpos = self._q0[0].at[self._leg_q].add(dq)
-        qvel = self._dq0[0].at[self._leg_v].add(dv)
+        def act(params, th, x, k):
+            mir = params.stance[jnp.minimum(k, self.horizon - 1)] != self.stance
+            u = actor_apply(th, jnp.where(mir, x * flip, x))
+            return jnp.where(mir, u[perm], u)
+        return act
+
+    # ------------------------------------------------------------------ reset
+    def initial_deviation(self, params: EnvParams, key):
+        """(Δq, Δq̇) of the leg joints: ``params.init_dev``, or drawn from ``key``."""
+        k1, k2 = jax.random.split(key)
+        n = self.leg_q.shape[0]
+        draw = (jax.random.uniform(k1, (n,), minval=-1, maxval=1) * params.init_scale[0],
+                jax.random.uniform(k2, (n,), minval=-1, maxval=1) * params.init_scale[1])
+        return tuple(jnp.where(params.init_random, d, f) for d, f in zip(draw, params.init_dev))
+
+    def reset(self, params: EnvParams, key) -> EnvState:
+        dq, dv = self.initial_deviation(params, key)
+        qpos = params.q0[0].at[self.leg_q].add(dq)
+        qvel = params.dq0[0].at[self.leg_v].add(dv)
         d = self._d0.replace(qpos=qpos, qvel=qvel)
         d = mjx.kinematics(self.mx, d)
         site = int(self.spec.sole_sites[self.stance])
         # the stance sole starts at the static penetration of the soft contact under the weight
-        dz = d.site_xpos[site, 2] - (float(self.ref.feet[0, self.stance, 2]) - self.cfg.init.sole_penetration)
-        qpos = qpos.at[2].add(-dz)
+        qpos = qpos.at[2].add(-(d.site_xpos[site, 2] - params.sole_z0))
         d = self._d0.replace(qpos=qpos, qvel=qvel)
-        F0 = self._F0[0].reshape(2, 4)
         z = jnp.zeros((), jnp.float32)
-        return EnvState(d=d, k=jnp.zeros((), jnp.int32), F=F0, dzmp=jnp.zeros(2, jnp.float32),
-                        r=z, done=jnp.zeros((), bool), fell=jnp.zeros((), bool))
+        return EnvState(d=d, k=jnp.zeros((), jnp.int32), F=params.F0[0].reshape(2, 4),
+                        dzmp=jnp.zeros(2, jnp.float32), r=z, done=jnp.zeros((), bool),
+                        fell=jnp.zeros((), bool))
 
     # ------------------------------------------------------------------ step
     def _fallen(self, d):
@@ -218,42 +295,37 @@ class Episode:
         low = jnp.min(d.xpos[self._check_bodies, 2])
         return (zb < c.min_base_height) | (tilt > c.max_tilt) | (low < c.min_body_height)
 
-    def step(self, s: EnvState, u, reward_fn: Callable):
+    def step(self, params: EnvParams, s: EnvState, u, reward_fn: Callable):
         """One control step. u: (6,) compensation torques on the compensation joints."""
-        mx, sp = self.mx, self.spec
+        mx, sp, p, cc = self.mx, self.spec, params, self.cfg.controller
         k = jnp.minimum(s.k, self.horizon - 1)
         d = mjx.fwd_position(mx, s.d)
         d = mjx.fwd_velocity(mx, d)
         loaded = jnp.sum(s.F, axis=1) > 0.02 * self._weight
-        sk = self._stance[k] if self._dynamic_stance else self.stance   # this sample's stance sole
-        if self.cfg.controller.contacts == "reference":
+        sk = p.stance[k] if self.dynamic_stance else self.stance   # this sample's stance sole
+        if cc.contacts == "reference":
             # a sole the plan puts on the floor counts once it carries load; the stance sole of
             # the window always counts (a landing foot is not treated as rigid before it lands)
             stance = jnp.arange(2) == sk
-            in_contact = ((self._contact[k] > 0) & (loaded | stance)).astype(jnp.float32)
-        elif self.cfg.controller.contacts == "blend":
+            in_contact = ((p.contact[k] > 0) & (loaded | stance)).astype(jnp.float32)
+        elif cc.contacts == "blend":
             # the landing sole fades in with its planned share of the load (F0)
-            share = jnp.sum(self._F0[k].reshape(2, 4), axis=1) / self._weight
+            share = jnp.sum(p.F0[k].reshape(2, 4), axis=1) / self._weight
             stance = jnp.arange(2) == sk
-            in_contact = jnp.where(stance, 1.0, jnp.clip(self.cfg.controller.blend_gain * share, 0, 1))
-        elif self.cfg.controller.contacts == "stance":
+            in_contact = jnp.where(stance, 1.0, jnp.clip(cc.blend_gain * share, 0, 1))
+        elif cc.contacts == "stance":
             in_contact = (jnp.arange(2) == sk).astype(jnp.float32)
         else:
             in_contact = loaded.astype(jnp.float32)
-        gains = ctl.Gains(kp=self._kp, kv=self._kv)
-        p1 = ctl.computed_torque(sp, gains, mx, self.mx_hat, d, self._q0[k], self._dq0[k],
-                                 self._ddq0[k], in_contact, form=self.cfg.controller.form,
-                                 contact_eps=self.cfg.controller.contact_eps,
-                                 double_support=self._phase[k] == 1,
-                                 stance=(sk if self.cfg.controller.contacts == "stance"
-                                         and self.cfg.controller.closed_form else None))
+        gains = ctl.Gains(kp=p.kp, kv=p.kv)
+        p1 = ctl.computed_torque(sp, gains, mx, p.hat.apply(mx), d, p.q0[k], p.dq0[k], p.ddq0[k],
+                                 in_contact, form=cc.form, contact_eps=cc.contact_eps,
+                                 double_support=p.phase[k] == 1,
+                                 stance=sk if cc.contacts == "stance" and cc.closed_form else None)
         tau = p1.at[jnp.asarray(sp.comp_index)].add(u)
-        tau = jnp.clip(tau, -self._lim, self._lim)
-        d = d.replace(ctrl=tau)
-        if self._push is not None:
-            xf, k0, k1 = self._push
-            on = (s.k >= k0) & (s.k < k1)
-            d = d.replace(xfrc_applied=jnp.where(on, xf, jnp.zeros_like(xf)))
+        tau = jnp.clip(tau, -p.torque_limit, p.torque_limit)
+        on = (s.k >= p.push_window[0]) & (s.k < p.push_window[1])
+        d = d.replace(ctrl=tau, xfrc_applied=jnp.where(on, p.push_force, 0.0))
         d = mjx.fwd_actuation(mx, d)
         d = mjx.fwd_acceleration(mx, d)
         d = mjx.solve(mx, d)
@@ -262,7 +334,7 @@ class Episode:
             d = mjx.step(mx, d)
         F = zmp.sole_forces(sp, mx, d)
         pts = zmp.sole_points_world(sp, d)[..., :2].reshape(8, 2)
-        dz = zmp.zmp_error(F.reshape(8), self._F0[k], pts)
+        dz = zmp.zmp_error(F.reshape(8), p.F0[k], pts)
         r = reward_fn(dz[0], dz[1])
         finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.isfinite(F))
         fell_now = ~finite | self._fallen(d)
@@ -276,13 +348,13 @@ class Episode:
         out = dict(
             dzmp=jnp.where(live, dz, 0.0), r=jnp.where(live, r, 0.0),
             inside=live & (margin >= 0.002),
-            qerr_pos=self._q0[kk][self._pos_q] - q[self._pos_q],
-            qerr_comp=self._q0[kk][self._comp_q] - q[self._comp_q],
-            verr_comp=self._dq0[kk][self._comp_v] - v[self._comp_v],
-            qerr_leg=self._q0[kk][self._leg_q] - q[self._leg_q],
-            verr_leg=self._dq0[kk][self._leg_v] - v[self._leg_v],
-            tau_comp=tau[jnp.asarray(sp.comp_index)], live=live, phase=self._phase[k],
-            F=F, base_err=ctl.position_error(sp, q, self._q0[kk])[:6],
+            qerr_pos=p.q0[kk][self._pos_q] - q[self._pos_q],
+            qerr_comp=p.q0[kk][self._comp_q] - q[self._comp_q],
+            verr_comp=p.dq0[kk][self._comp_v] - v[self._comp_v],
+            qerr_leg=p.q0[kk][self.leg_q] - q[self.leg_q],
+            verr_leg=p.dq0[kk][self.leg_v] - v[self.leg_v],
+            tau_comp=tau[jnp.asarray(sp.comp_index)], live=live, phase=p.phase[k],
+            F=F, base_err=ctl.position_error(sp, q, p.q0[kk])[:6],
         )
         ns = EnvState(d=new_d, k=s.k + 1,
                       F=jnp.where(live, F, s.F), dzmp=jnp.where(live, dz, s.dzmp),
@@ -291,17 +363,23 @@ class Episode:
         return ns, out
 
     # ------------------------------------------------------------------ rollout
-    def rollout(self, key, reward_fn, actor_apply=None, theta=None, sigma_fn=None,
-                mode: str = "stochastic", gamma: float = 1.0, record: bool = False,
-                deviation=None, explore=None):
-        """One episode. mode: 'stochastic' (SAM sampling, ψ and R), 'mean' (σ = 0), 'ctc' (u = 0).
+    def rollout(self, params: EnvParams, key, reward_fn, actor_apply=None, theta=None,
+                sigma_fn=None, score_fn=None, mode: str = "stochastic", gamma=1.0,
+                record: bool = False, explore=None):
+        """One episode of the condition ``params``. mode: 'stochastic' (SAM sampling, ψ and R),
+        'mean' (σ = 0), 'ctc' (u = 0).
+
+        ``actor_apply(θ, x) -> μ`` is the ACTOR, ``sigma_fn(r̂) -> σ`` the SAM's eq. (4) and
+        ``score_fn(apply, θ, σ, ε) -> (u, ∇θ log π(u))`` the sampler with its score
+        (:func:`enac_jax.learn.policy.sample_with_score`; needed in stochastic mode).
 
         Returns (psi, R, stats: EpisodeStats, fell, traj) where traj holds per-step records if
-        ``record`` else None. Pure; vmap over ``key`` for a batch. explore (stochastic mode): a
-        scalar multiplying the exploration noise (0: the mean action; ψ is then meaningless).
+        ``record`` else None. Pure; vmap over ``key`` (and ``params``) for a batch. explore
+        (stochastic mode): a scalar multiplying the exploration noise (0: the mean action; ψ is
+        then meaningless).
         """
         k_reset, k_run = jax.random.split(key)
-        s0 = self.reset(k_reset, deviation)
+        s0 = self.reset(params, k_reset)
         K = 0 if theta is None else theta.shape[0]
         psi0 = jnp.zeros((K,), jnp.float32)
         keys = jax.random.split(k_run, self.horizon)
@@ -320,27 +398,27 @@ class Episode:
             else:
                 x = s.dzmp
                 if mode == "mean":
-                    u = jnp.where(decide, act(theta, x, s.k), u_prev)
+                    u = jnp.where(decide, act(params, theta, x, s.k), u_prev)
                     g = psi0
                 else:
-                    mu, vjp = jax.vjp(lambda th: act(th, x, s.k), theta)
                     sigma = sigma_fn(s.r)
-                    eps = jax.random.normal(kk, mu.shape, mu.dtype)
-                    noise = sigma * eps if explore is None else explore * sigma * eps
-                    u = jnp.where(decide, mu + noise, u_prev)
-                    (g,) = vjp(eps / sigma)          # ∇θ log π = J_μᵀ (u − μ)/σ²
+                    eps = jax.random.normal(kk, (6,), jnp.float32)
+                    noise = eps if explore is None else explore * eps
+                    u_new, g = score_fn(lambda th: act(params, th, x, s.k), theta, sigma, eps,
+                                        noise)
+                    u = jnp.where(decide, u_new, u_prev)
                     g = jnp.where(decide, g, 0.0)
             was_live = ~s.done
-            s, out = self.step(s, u, reward_fn)
+            s, out = self.step(params, s, u, reward_fn)
             live = out["live"]
             w = jnp.where(was_live, disc, 0.0)
             psi = psi + w * g
             R = R + jnp.where(live, disc * out["r"], 0.0)
-            st = _accumulate(st, out, sigma)
+            st = accumulate(st, out, sigma)
             rec = out if record else None
             return (s, psi, R, st, disc * gamma, u), rec
 
-        init = (s0, psi0, jnp.zeros((), jnp.float32), _zeros_stats(jnp.float32),
+        init = (s0, psi0, jnp.zeros((), jnp.float32), zero_stats(jnp.float32),
                 jnp.ones((), jnp.float32), jnp.zeros(6, jnp.float32))
         (s, psi, R, st, _, _), traj = jax.lax.scan(body, init, keys)
         return psi, R, st, s.fell, traj

@@ -20,7 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["sam_sigma", "sample", "log_prob", "grad_log_prob", "episode_score"]
+__all__ = ["sam_sigma", "sample", "sample_with_score", "log_prob", "grad_log_prob",
+           "episode_score"]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -46,6 +47,21 @@ def sample(key, mean, sigma):
     sigma = jnp.asarray(sigma, mean.dtype)
     shape = jnp.broadcast_shapes(mean.shape, sigma.shape)
     return mean + sigma * jax.random.normal(key, shape, mean.dtype)
+
+
+def sample_with_score(apply_fn: Callable, theta, x, sigma, eps, noise=None):
+    """The SAM's action and its score in one ACTOR pass, as the rollouts use them.
+
+    u = μ_θ(x) + σ·``noise`` (``noise`` defaults to ``eps``, the standard-normal draw) and
+    ∇θ log π(u | x) at u = μ_θ(x) + σ·eps, which is J_μᵀ (u − μ)/σ² = J_μᵀ ε/σ: one ``jax.vjp``,
+    and no cancellation in u − μ. The same score as :func:`grad_log_prob` (tested against it).
+    ``noise`` ≠ ``eps`` scales the exploration (e.g. 0: the mean action) without changing ψ's
+    formula. Returns (u, g) with g of θ's shape.
+    """
+    mean, vjp = jax.vjp(lambda th: apply_fn(th, x), theta)
+    sigma = jax.lax.stop_gradient(jnp.asarray(sigma, mean.dtype))
+    (g,) = vjp(eps / sigma)
+    return mean + sigma * (eps if noise is None else noise), g
 
 
 def log_prob(u, mean, sigma):

@@ -59,7 +59,7 @@ def _cfg_for(cfg: Config, learner: str, policy: str) -> Config:
 def _eval(tr, theta, hp=None):
     """σ = 0 rollout of θ at the config's nominal initial deviation: (RMS ZMP [mm], fell)."""
     st, fell, _ = tr.evaluate(theta, jax.random.PRNGKey(0), mode="mean", record=False, n=1,
-                              deviation=tr.ep._fixed_dev, hp=hp)
+                              params=tr.ep.params.nominal(), hp=hp)
     s = summarize(jax.device_get(st), np.asarray(fell), tr.ep.horizon)
     return s["zmp_rms_mm"], bool(s["fell"])
 
@@ -115,23 +115,21 @@ def vmapped_seeds(tr, seeds, mesh=None, hypers=None):
     axis.  Default: ``tr.hp`` for every member.  ``evaluate(theta, hp)`` takes the stacked θ and
     ``hp`` (``state.hp``).
 
-    The TrainStates of the seeds are stacked on a leading axis S and ``Trainer._update`` (or
-    ``_update_baseline``) runs under :func:`distributed.sweep_map` (``jax.vmap`` with
+    The TrainStates of the seeds are stacked on a leading axis S and ``Trainer.make_update(mesh)``
+    runs under :func:`distributed.sweep_map` (``jax.vmap`` with
     ``spmd_axis_name="seeds"`` inside one ``jax.jit``) on a 2-D mesh ``("seeds", "batch")``
     (:func:`distributed.make_sweep_mesh`; ``mesh`` overrides it): the stacked state (θ, optimizer
     state, ENAC statistics, keys) is sharded over ``"seeds"`` (gcd(devices, S) devices; 1 on one
     device -- the same code, no branch), and inside, each seed's rollouts go through
     ``distributed.batch_map`` over ``"batch"`` (a rollout array is ``P("seeds", "batch")``).  The
     ENAC statistics stay per seed: ΦᵀΦ and ΦᵀR are reduced over the batch devices of each seed
-    group only.  The σ = 0 evaluation is the same sweep of ``Trainer._evaluate`` over the seeds'
-    θ.  Same numbers as the seed-by-seed loop up to float32 reassociation
+    group only.  The σ = 0 evaluation is the same sweep of ``Trainer.make_evaluate(mesh)`` over
+    the seeds' θ.  Same numbers as the seed-by-seed loop up to float32 reassociation
     (``tests/test_compare.py``, ``tests/test_distributed.py`` on 4 fake devices).
 
     Configs that change shapes or the program's structure (ACTOR layout or kind, learner,
     batch size, horizon, ``enac.step``) need separate programs.
     """
-    import copy
-
     import jax.numpy as jnp
 
     from .. import distributed
@@ -139,20 +137,19 @@ def vmapped_seeds(tr, seeds, mesh=None, hypers=None):
     mesh = distributed.make_sweep_mesh(len(seeds)) if mesh is None else mesh
     if tr.cfg.enac.mode != "sequential":
         distributed.check_batch(tr.batch, mesh, "enac.batch_size")
-    sw = copy.copy(tr)          # the same Trainer, its rollouts over the sweep mesh's batch axis
-    sw.mesh = mesh
-    fn = sw._update if sw.learner is None else sw._update_baseline
     hypers = [tr.hp] * len(seeds) if hypers is None else list(hypers)
     if len(hypers) != len(seeds):
         raise ValueError(f"vmapped_seeds: {len(seeds)} seeds but {len(hypers)} hypers")
     states = [tr.init_state().replace(key=jax.random.PRNGKey(s), hp=h) for s, h in zip(seeds, hypers)]
     ts = distributed.shard_sweep(jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states), mesh)
-    update = distributed.sweep_map(fn, mesh)
-    dev = tr.ep._fixed_dev
+    # the Trainer's own update and evaluation, their rollouts over the sweep mesh's batch axis
+    update = distributed.sweep_map(tr.make_update(mesh), mesh)
+    ev_fn = tr.make_evaluate(mesh)
+    params = tr.ep.params.nominal()
     k0 = jax.random.PRNGKey(0)
 
     def ev(theta, hp):
-        st, fell, _ = sw._evaluate(theta, k0, mode="mean", record=False, n=1, deviation=dev, hp=hp)
+        st, fell, _ = ev_fn(theta, k0, mode="mean", record=False, n=1, params=params, hp=hp)
         return st, fell
     evaluate = distributed.sweep_map(ev, mesh)
     update.mesh = evaluate.mesh = mesh

@@ -1,7 +1,8 @@
 """`enac-jax generalise --run RUN`: the trained policy (σ = 0) against CTC alone off the training set.
 
-Conditions (each a different reference or model, so each is one more compile; the learned and the
-CTC-alone rollout of a condition share one program -- the compensator is switched by an argument):
+Conditions (held-out starts, model error and push are EnvParams values of the run's episode, so
+they share its compiled σ = 0 and CTC-alone programs; another gait and the many-step window are
+other windows, with programs of their own):
 
 ``nominal``   the training condition (the config's initial deviation);
 ``init``      held-out initial deviations: ``n_init`` random draws (seed ``init_seed``) of the same
@@ -24,7 +25,6 @@ Output: a JSON (per condition: ``learned`` and ``ctc_only`` summaries as
 """
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 import sys
@@ -36,10 +36,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..config import Config, ConfigError
-from ..biped.episode import _accumulate, _zeros_stats, summarize
+from ..biped.episode import summarize
 
 CONDITIONS = ("nominal", "init", "model", "push", "gait", "ten_steps")
-_TABLES = ("_q0", "_dq0", "_ddq0", "_F0", "_contact", "_phase")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,70 +54,22 @@ class Settings:
     n_walk: int = 10
 
 
-# --------------------------------------------------------------------------- one window
-class _Runner:
-    """Jitted σ = 0 window rollouts whose reference tables are arguments: one program per
-    (episode model, stance sole, horizon), reused by every episode that shares them and by the
-    learned and CTC-alone rollouts (``use_actor`` is traced)."""
-
-    def __init__(self, apply, reward_fn):
-        self.apply, self.reward_fn = apply, reward_fn
-        self._progs = {}
-
-    def _prog(self, ep):
-        key = (id(ep.mx), id(ep.mx_hat), ep.stance, ep.horizon, ep._push is not None,
-               ep._dynamic_stance)
-        if key not in self._progs:
-            hold = max(1, int(ep.cfg.policy.action_hold))
-            apply, reward_fn, horizon = self.apply, self.reward_fn, ep.horizon
-            act = ep.policy(apply)    # mirrored on the other stance leg (actor.mirror)
-
-            def run(tables, s0, u0, theta, use_actor):
-                e = copy.copy(ep)            # same model/stance/horizon; this window's tables
-                for name, t in zip(_TABLES, tables):
-                    setattr(e, name, t)
-
-                def body(carry, _):
-                    s, st, u_prev = carry
-                    decide = (s.k % hold) == 0
-                    mu = jnp.where(use_actor, act(theta, s.dzmp, s.k), 0.0)
-                    u = jnp.where(decide, mu, u_prev)
-                    s, out = e.step(s, u, reward_fn)
-                    return (s, _accumulate(st, out, 0.0), u), None
-
-                init = (s0, _zeros_stats(jnp.float32), u0)
-                (s, st, u), _ = jax.lax.scan(body, init, None, length=horizon)
-                return s, st, u
-
-            self._progs[key] = jax.jit(run)
-        return self._progs[key]
-
-    def reset(self, ep, dev):
-        """Jitted ``ep.reset`` (eager, mjx.kinematics op by op takes ~30 s on CPU)."""
-        if ("reset", id(ep)) not in self._progs:
-            self._progs[("reset", id(ep))] = jax.jit(ep.reset)
-        return self._progs[("reset", id(ep))](jax.random.PRNGKey(0), dev)
-
-    def window(self, ep, s0, u0, theta, use_actor):
-        tables = tuple(getattr(ep, n) for n in _TABLES)
-        return self._prog(ep)(tables, s0, u0, theta, jnp.asarray(use_actor))
-
-
 def step_starts(ref) -> np.ndarray:
     """First control sample of each step of a reference window (the stance sole changes)."""
     st = np.asarray(ref.stance) if ref.stance is not None else np.zeros(ref.horizon, int)
     return np.concatenate([[0], np.flatnonzero(np.diff(st) != 0) + 1])
 
 
-def _episodes(runner, ep, theta, deviations, use_actor):
-    """Summary over initial deviations of the episode ``ep`` (one or several steps), plus the
-    steps of the window every episode completed and the earliest fall time (None: no fall)."""
+def _episodes(tr, conditions, theta, mode):
+    """Summary over the conditions (EnvParams of ``tr.ep``, one episode each, one or several
+    steps) of θ at σ = 0 (mode 'mean') or of CTC alone ('ctc'), plus the steps of the window
+    every episode completed and the earliest fall time (None: no fall)."""
+    ep = tr.ep
     sts, fells = [], []
-    for dev in deviations:
-        s = runner.reset(ep, dev)
-        s, st, _ = runner.window(ep, s, jnp.zeros(6, jnp.float32), theta, use_actor)
-        sts.append(jax.tree_util.tree_map(lambda x: np.asarray(x)[None], jax.device_get(st)))
-        fells.append(np.asarray(s.fell)[None])
+    for params in conditions:
+        st, fell, _ = tr.evaluate(theta, jax.random.PRNGKey(0), mode=mode, n=1, params=params)
+        sts.append(jax.device_get(st))
+        fells.append(np.asarray(fell))
     st = jax.tree_util.tree_map(lambda *x: np.concatenate(x), *sts)
     fell = np.concatenate(fells)
     out = summarize(st, fell, ep.horizon)
@@ -132,9 +83,9 @@ def _episodes(runner, ep, theta, deviations, use_actor):
     return out
 
 
-def _pair(runner, ep, theta, deviations):
-    learned = _episodes(runner, ep, theta, deviations, True)
-    ctc = _episodes(runner, ep, theta, deviations, False)
+def _pair(tr, conditions, theta):
+    learned = _episodes(tr, conditions, theta, "mean")
+    ctc = _episodes(tr, conditions, theta, "ctc")
     return {"learned": learned, "ctc_only": ctc,
             "reduction_vs_ctc": 1.0 - learned["zmp_rms_mm"] / max(ctc["zmp_rms_mm"], 1e-9)}
 
@@ -156,39 +107,50 @@ def condition_configs(cfg: Config, s: Settings) -> dict:
         "ten_steps": R(cfg, gait=R(cfg.gait, window_steps=s.n_walk,
                                    n_steps=cfg.gait.window_step + s.n_walk + 2)),
     }
-    from ..config import _cross_checks, _check_range
+    from ..config import from_dict, to_dict
     for name, c in out.items():
         try:
-            _cross_checks(c)
-            for fl in dataclasses.fields(c.gait):
-                _check_range(f"gait.{fl.name}", getattr(c.gait, fl.name), fl.metadata)
+            from_dict(to_dict(c))          # the config's own checks (ranges, cross-checks)
         except ConfigError as e:
             raise ConfigError(f"generalise {name}: {e}") from None
     return out
 
 
-def generalise(cfg: Config, theta, apply, reward_fn, fixed_ep=None, conditions=CONDITIONS,
-               settings: Settings = Settings(), progress: bool = True) -> dict:
-    """Evaluate θ (σ = 0) and CTC alone on each condition; returns the result dict."""
+def generalise(tr, theta, conditions=CONDITIONS, settings: Settings = Settings(),
+               progress: bool = True) -> dict:
+    """Evaluate θ (σ = 0) and CTC alone on each condition; returns the result dict.
+
+    ``tr``: the run's :class:`enac_jax.run.trainer.Trainer`. The held-out deviations, the other
+    model error and the push are EnvParams values of its episode (its compiled programs); a new
+    gait and the many-step window change the window itself, so they get an episode of their
+    own."""
     from ..biped.episode import Episode
     from ..run.evaluate import heldout_deviations
+    from ..run.trainer import Trainer
     bad = [c for c in conditions if c not in CONDITIONS]
     if bad:
         raise ConfigError(f"--conditions: {bad[0]!r} is not one of {', '.join(CONDITIONS)}")
+    cfg, ep = tr.cfg, tr.ep
     cfgs = condition_configs(cfg, settings)
-    runner = _Runner(apply, reward_fn)
-    base = fixed_ep if fixed_ep is not None else Episode(cfg)
+    nominal = ep.params.nominal()
     result = {"settings": dataclasses.asdict(settings), "conditions": {}}
     for name in conditions:
         t0 = time.time()
-        ep = base if name in ("nominal", "init") else Episode(cfgs[name])
-        if name == "init":
-            from types import SimpleNamespace   # heldout_deviations reads .cfg.init and .ep
-            devs = heldout_deviations(SimpleNamespace(cfg=cfg, ep=base), settings.n_init,
-                                      settings.init_seed)
-        else:
-            devs = [ep._fixed_dev]
-        res = _pair(runner, ep, theta, devs)
+        t = tr
+        if name == "nominal":
+            conds = [nominal]
+        elif name == "init":
+            conds = [ep.condition(deviation=d) for d in heldout_deviations(
+                cfg.init, len(ep.leg_q), settings.n_init, settings.init_seed)]
+        elif name == "model":
+            conds = [ep.condition(nominal, model_error=cfgs[name].model_error)]
+        elif name == "push":
+            conds = [ep.condition(nominal, push=cfgs[name].push)]
+        else:                       # another window: its own episode and programs
+            c = dataclasses.replace(cfgs[name], train=cfg.train, actor=cfg.actor)
+            t = Trainer(c, Episode(c))
+            conds = [t.ep.params.nominal()]
+        res = _pair(t, conds, theta)
         res["settings"] = _describe(name, cfgs[name], settings)
         res["seconds"] = time.time() - t0
         result["conditions"][name] = res
@@ -243,7 +205,7 @@ def markdown(result: dict) -> str:
 
 def main(args) -> int:
     """CLI entry (`enac-jax generalise`)."""
-    from ..run.trainer import load_run
+    from ..run.loop import load_run
     run = Path(args.run)
     cfg, tr, ts = load_run(run)
     conds = tuple(c.strip() for c in args.conditions.split(",")) if args.conditions else CONDITIONS
@@ -272,8 +234,7 @@ def main(args) -> int:
             val = float(val)
         s = dataclasses.replace(s, **{k: val})
     out = Path(args.out) if args.out else run / "generalise.json"
-    res = generalise(cfg, ts.theta, tr.apply, tr.reward_fn, fixed_ep=tr.ep, conditions=conds,
-                     settings=s)
+    res = generalise(tr, ts.theta, conditions=conds, settings=s)
     res["run"] = str(run)
     res["device"] = str(jax.devices()[0])
     out.parent.mkdir(parents=True, exist_ok=True)

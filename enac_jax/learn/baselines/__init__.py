@@ -53,7 +53,7 @@ from .reinforce import optimal_baseline, reinforce_gradient, reinforce_update
 __all__ = [
     "Learner", "LEARNERS", "get_learner", "resolve_cfg",
     "EnacLearnerState", "ReinforceState", "Pi2State", "CmaesState",
-    "enac_learner_init", "enac_learner_update", "reinforce_init", "reinforce_learner_update",
+    "enac_learner_init", "enac_learner_update", "enac_with_numbers", "reinforce_init", "reinforce_learner_update",
     "pi2_init", "pi2_sample", "pi2_update", "pi2_weights",
     "cmaes_init", "cmaes_sample", "cmaes_update",
     "optimal_baseline", "reinforce_gradient", "reinforce_update",
@@ -65,7 +65,9 @@ __all__ = [
 class Learner(NamedTuple):
     """A registry entry: ``kind`` ("action" | "parameter"), ``init(theta0, cfg) -> state``,
     ``update`` (see the module docstring for its arguments), ``sample`` (parameter kind only),
-    ``defaults`` (the accepted cfg keys and their default values) and a one-line ``doc``."""
+    ``defaults`` (the accepted cfg keys and their default values), a one-line ``doc``, and
+    ``with_numbers(state, hp) -> state`` (or None): the numbers of the update rule that a run
+    passes as values each update (a sweep over them is one compiled program)."""
 
     name: str
     kind: str
@@ -74,6 +76,7 @@ class Learner(NamedTuple):
     sample: Callable[..., Any] | None
     defaults: Mapping[str, Any]
     doc: str
+    with_numbers: Callable[..., Any] | None = None
 
 
 def resolve_cfg(name: str, defaults: Mapping[str, Any], cfg: Mapping[str, Any] | None) -> dict:
@@ -100,18 +103,18 @@ ENAC_DEFAULTS = dict(step="trust_region", alpha=0.1, eps_kl=0.05, max_norm=0.0, 
 """Defaults of :class:`enac_jax.config.EnacConfig` (update-rule keys only)."""
 
 
-@functools.lru_cache(maxsize=None)
-def _enac_optimizer(spec):
-    d = dict(spec)
+def _enac_optimizer(step, max_norm, alpha, eps_kl):
     return _enac.make_optimizer(
-        mode=d["step"], alpha=d["alpha"], eps_kl=d["eps_kl"],
-        schedule={"kind": "exponential", "decay": 0.98} if d["step"] == "schedule" else None,
-        max_norm=d["max_norm"] or None)
+        mode=step, alpha=alpha, eps_kl=eps_kl,
+        schedule={"kind": "exponential", "decay": 0.98} if step == "schedule" else None,
+        max_norm=max_norm or None)
 
 
 @struct.dataclass
 class EnacLearnerState:
-    """ENAC learner state: θ, optax state, critic statistics, gate reference and diagnostics."""
+    """ENAC learner state: θ, optax state, critic statistics, gate reference, diagnostics, and
+    the update rule's numbers as values (α, ε_KL, ridge, forgetting, gate, post-step decay: a
+    sweep over them is one program); the step kind and the norm clip are static."""
 
     theta: jax.Array
     opt_state: Any
@@ -121,36 +124,50 @@ class EnacLearnerState:
     J: jax.Array
     angle: jax.Array
     stepped: jax.Array
+    alpha: jax.Array
+    eps_kl: jax.Array
     ridge: jax.Array
     forgetting: jax.Array
     gate_eps: jax.Array
     post_step_decay: jax.Array
     opt_spec: tuple = struct.field(pytree_node=False, default=())
 
+    def optimizer(self):
+        return _enac_optimizer(*self.opt_spec, self.alpha, self.eps_kl)
+
+
+_ENAC_VALUES = ("alpha", "eps_kl", "ridge", "forgetting", "gate_eps", "post_step_decay")
+
 
 def enac_learner_init(theta0, cfg=None) -> EnacLearnerState:
     c = resolve_cfg("enac", ENAC_DEFAULTS, cfg)
     theta0 = jnp.asarray(theta0)
-    spec = tuple((k, c[k]) for k in ("step", "alpha", "eps_kl", "max_norm"))
-    opt = _enac_optimizer(spec)
     dt = theta0.dtype
+    values = {k: jnp.asarray(c[k], dt) for k in _ENAC_VALUES}
+    spec = (c["step"], c["max_norm"])
+    opt = _enac_optimizer(*spec, values["alpha"], values["eps_kl"])
     return EnacLearnerState(
         theta=theta0, opt_state=opt.init(theta0), stats=_enac.stats_init(theta0.shape[0], dt),
         w_ref=jnp.zeros_like(theta0), w=jnp.zeros_like(theta0), J=jnp.zeros((), dt),
-        angle=jnp.asarray(_enac.ZERO_ANGLE, dt), stepped=jnp.asarray(False),
-        ridge=jnp.asarray(c["ridge"], dt), forgetting=jnp.asarray(c["forgetting"], dt),
-        gate_eps=jnp.asarray(c["gate_eps"], dt), post_step_decay=jnp.asarray(c["post_step_decay"], dt),
-        opt_spec=spec)
+        angle=jnp.asarray(_enac.ZERO_ANGLE, dt), stepped=jnp.asarray(False), opt_spec=spec,
+        **values)
 
 
 def enac_learner_update(state: EnacLearnerState, psi, returns, mask=None) -> EnacLearnerState:
-    """:func:`enac_jax.learn.enac.enac_update` on the state's θ, statistics and hyper-parameters."""
+    """:func:`enac_jax.learn.enac.enac_update` on the state's θ, statistics and numbers."""
     res = _enac.enac_update(state.theta, state.opt_state, state.stats, psi, returns, mask,
                             ridge=state.ridge, forgetting=state.forgetting, gate_eps=state.gate_eps,
-                            w_ref=state.w_ref, optimizer=_enac_optimizer(state.opt_spec),
+                            w_ref=state.w_ref, optimizer=state.optimizer(),
                             post_step_decay=state.post_step_decay)
     return state.replace(theta=res.theta, opt_state=res.opt_state, stats=res.stats, w_ref=res.w_ref,
                          w=res.w, J=res.J, angle=res.angle, stepped=res.stepped)
+
+
+def enac_with_numbers(state: EnacLearnerState, numbers) -> EnacLearnerState:
+    """The state with the update rule's numbers taken from ``numbers`` (any object with the
+    attributes α, ε_KL, ridge, forgetting, gate_eps, post_step_decay: ``run.trainer.Hyper``)."""
+    return state.replace(**{k: jnp.asarray(getattr(numbers, k), state.alpha.dtype)
+                            for k in _ENAC_VALUES})
 
 
 # --------------------------------------------------------------------------------------------
@@ -218,7 +235,8 @@ def _cmaes_learner_init(theta0, cfg=None) -> CmaesState:
 
 LEARNERS: dict[str, Learner] = {
     "enac": Learner("enac", "action", enac_learner_init, enac_learner_update, None, ENAC_DEFAULTS,
-                    "Episodic Natural Actor-Critic (the paper; Peters & Schaal 2008)"),
+                    "Episodic Natural Actor-Critic (the paper; Peters & Schaal 2008)",
+                    enac_with_numbers),
     "reinforce": Learner("reinforce", "action", reinforce_init, reinforce_learner_update, None,
                          REINFORCE_DEFAULTS,
                          "episodic REINFORCE with the optimal per-parameter baseline"),
