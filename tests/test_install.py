@@ -24,15 +24,16 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ["compare", "gpu", "paper", "quick"]
-# no .pyc written by the install (--no-compile) nor by the runs: the target stays as pip left it
+# what the installed package finds: itself, its model and configs, no benchmarks/
 PROBE = ("import json, enac_jax, enac_jax.config as c; print(json.dumps(dict("
          "file=enac_jax.__file__, model=str(c.resolve_path(c.load('quick').model.path)), "
          "configs=c.config_names(), bench=c.checkout_path('benchmarks/throughput.py'))))")
 
 
 def _env(target: Path) -> dict:
-    e = {k: v for k, v in os.environ.items()
-         if not k.startswith(("PYTHON", "PIP_", "JAX_", "ENAC_JAX_"))}
+    e = {k: v for k, v in os.environ.items() if not k.startswith(("PIP_", "ENAC_JAX_"))
+         and k not in ("PYTHONPATH", "PYTHONHOME", "PYTHONUSERBASE", "PYTHONSTARTUP")
+         and not k.startswith("JAX_PERSISTENT_CACHE") and k != "JAX_COMPILATION_CACHE_DIR"}
     e.update(PYTHONPATH=str(target), PYTHONDONTWRITEBYTECODE="1", PIP_DISABLE_PIP_VERSION_CHECK="1")
     # the suite's persistent compile cache (conftest.py) and its thresholds, for the subprocess
     cache = jax.config.jax_compilation_cache_dir
