@@ -1,5 +1,4 @@
-"""Issue 6 plumbing: the RBF policy in the training harness (actor.kind), the trunk push of the
-episode, the compare table (rollouts-to-target, ENAC/REINFORCE ratio) and the generalisation
+"""The RBF policy in the training harness (actor.kind), the trunk push of the episode, the compare table (rollouts-to-target, ENAC/REINFORCE ratio) and the generalisation
 conditions.  One MJX compile in this file (the push test's control step)."""
 import copy
 import dataclasses
@@ -67,21 +66,28 @@ def test_actor_kind_invalid_is_a_one_line_config_error():
 
 # --------------------------------------------------------------------------- push
 def test_push_acts_on_the_trunk_in_its_window_and_changes_the_motion():
-    assert Episode(_cfg())._push is None     # default: step() traced as without the push
+    ep0 = Episode(_cfg())
+    assert not np.any(np.asarray(ep0.params.push_force))       # default: no push
+    assert int(ep0.params.push_window[0]) == int(ep0.params.push_window[1])
     cfg = _cfg("push.force=[40.0, 0.0]", "push.start=0.004", "push.duration=0.012")
     ep = Episode(cfg)
-    xf, k0, k1 = ep._push
+    xf = ep.params.push_force
+    k0, k1 = (int(k) for k in ep.params.push_window)
     assert (k0, k1) == (2, 8)
     assert np.count_nonzero(np.asarray(xf)) == 1 and float(xf[ep.spec.base_body, 0]) == 40.0
+    # the push is a value of the condition: the push-free episode's params with the push config
+    # give the same arrays
+    pushed = ep0.condition(push=cfg.push)
+    np.testing.assert_array_equal(np.asarray(pushed.push_force), np.asarray(xf))
+    np.testing.assert_array_equal(np.asarray(pushed.push_window), [k0, k1])
     reward = lambda dx, dy: -(dx ** 2 + dy ** 2)
+    params = ep.params.nominal()
 
     @jax.jit
-    def step(force, s):          # the push branch of Episode.step with the force as an argument
-        e = copy.copy(ep)
-        e._push = (force, k0, k1)
-        return e.step(s, jnp.zeros(6, jnp.float32), reward)
+    def step(force, s):          # Episode.step with the push force as a value
+        return ep.step(params.replace(push_force=force), s, jnp.zeros(6, jnp.float32), reward)
 
-    s0 = jax.jit(ep.reset)(jax.random.PRNGKey(0), ep._fixed_dev)    # (eager: 30 s on CPU)
+    s0 = jax.jit(ep.reset)(params, jax.random.PRNGKey(0))    # (eager: 30 s on CPU)
 
     def run(force):
         s, vx, applied = s0, [], []
@@ -214,7 +220,6 @@ def test_vmapped_seeds_equal_the_seed_by_seed_updates():
     cfg = config.load("quick",
                       ["enac.batch_size=8", "enac.eps_kl=0.5", "enac.post_step_decay=0.5"])
     ep = _fake_episode_cls()()
-    ep._fixed_dev = (jnp.zeros(12, jnp.float32), jnp.zeros(12, jnp.float32))
     tr = train.Trainer(cfg, ep)
     seeds = [0, 3, 7]
     update, evaluate, ts = compare.vmapped_seeds(tr, seeds)
@@ -230,7 +235,7 @@ def test_vmapped_seeds_equal_the_seed_by_seed_updates():
         s, _ = tr.update(s)
         s, mi = tr.update(s)
         np.testing.assert_allclose(np.asarray(ts.theta[i]), np.asarray(s.theta), rtol=1e-5, atol=1e-6)
-        np.testing.assert_allclose(np.asarray(ts.stats.A[i]), np.asarray(s.stats.A), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(ts.lstate.stats.A[i]), np.asarray(s.lstate.stats.A), rtol=1e-5, atol=1e-6)
         np.testing.assert_array_equal(np.asarray(ts.key[i]), np.asarray(s.key))
         for k in ("ret", "zmp_rms_mm"):
             np.testing.assert_allclose(float(m[k][i]), float(mi[k]), rtol=1e-5)

@@ -20,11 +20,18 @@ def episode():
 
 
 def test_estimated_model_and_hot_path(episode):
-    """Ĥa* + ĥ from one MJX RNE pass on the estimated model = pure-JAX inverse dynamics (float64)."""
+    """Ĥa* + ĥ from one MJX RNE pass on the estimated model = pure-JAX inverse dynamics (float64);
+    the estimated model of a seed is the one dynamics.perturbed draws for that seed."""
     m = episode.mj_model
-    mh = controller.estimated_model(m, 0.1, 0.1, 0.1, seed=3)
+    with jax.enable_x64(True):
+        hat = controller.estimated_inertia(m, 0.1, 0.1, 0.1, seed=3, dtype=jnp.float64)
+        mh = hat.to_mujoco(m)
     assert abs(mh.body_mass.sum() / m.body_mass.sum() - 1) < 0.1
     assert not np.allclose(mh.body_mass, m.body_mass)
+    pm = dynamics.perturbed(dynamics.RigidBodyModel.from_mujoco(m), 0.1, 0.1, 0.1, seed=3)
+    for a, b in ((mh.body_mass, pm.body_mass), (mh.body_ipos, pm.body_ipos),
+                 (mh.body_inertia, pm.body_inertia)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=0)
     rng = np.random.default_rng(0)
     q = episode.ref.q0[100].copy()
     q[7:] += rng.normal(0, 0.05, m.nq - 7)
@@ -56,7 +63,7 @@ def test_estimated_model_and_hot_path(episode):
 def test_ctc_alone_completes_the_step(episode):
     def reward_fn(dx, dy):
         return -(dx ** 2 + dy ** 2)
-    f = jax.jit(lambda k: episode.rollout(k, reward_fn, mode="ctc", record=True))
+    f = jax.jit(lambda k: episode.rollout(episode.params, k, reward_fn, mode="ctc", record=True))
     psi, R, st, fell, traj = f(jax.random.PRNGKey(0))
     s = env.summarize(jax.device_get(st), np.asarray(fell), episode.horizon)
     assert s["fell"] == 0
@@ -82,7 +89,7 @@ def test_stance_closed_form_equals_projector(episode):
     k = episode.stance
     with jax.enable_x64(True):
         mx = mjx.put_model(m)
-        mxh = mjx.put_model(episode.mj_model_hat)
+        mxh = mjx.put_model(episode.estimated_mj_model())
         g = controller.Gains(kp=jnp.asarray(episode.gains.kp), kv=jnp.asarray(episode.gains.kv))
         ref = tuple(jnp.asarray(x[61]) for x in (episode.ref.q0, episode.ref.dq0, episode.ref.ddq0))
 

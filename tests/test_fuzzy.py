@@ -203,7 +203,11 @@ def test_reward_default_breakpoints_ordered_and_documented():
         se, mp, hs = (getattr(P0, f"{ax}_{n}") for n in ("small_end", "medium_peak", "huge_start"))
         assert 0.0 <= se < mp < hs
     assert (P0.excellent, P0.good, P0.bad) == (0.0, -0.5, -1.0)
-    assert P0.x_small_end == 0.010 and P0.x_medium_peak == 0.020 and P0.x_huge_start == 0.040
+    # one source of the numbers: the config's reward section (what training uses)
+    from enac_jax.config import RewardConfig
+    rc = RewardConfig()
+    assert (P0.x_small_end, P0.x_medium_peak, P0.x_huge_start) == (rc.x_small, rc.x_medium, rc.x_huge)
+    assert (P0.y_small_end, P0.y_medium_peak, P0.y_huge_start) == (rc.y_small, rc.y_medium, rc.y_huge)
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])

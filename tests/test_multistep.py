@@ -129,9 +129,9 @@ def test_ctc_walks_a_two_step_window():
 
     cfg = config.load("quick", ["gait.window_steps=2", "gait.n_steps=7"])
     ep = env.Episode(cfg)
-    assert ep._dynamic_stance and ep.horizon == ep.ref.horizon
-    f = jax.jit(lambda key: ep.rollout(key, lambda dx, dy: -(dx ** 2 + dy ** 2), mode="ctc",
-                                       record=True, deviation=ep._fixed_dev))
+    assert ep.dynamic_stance and ep.horizon == ep.ref.horizon
+    f = jax.jit(lambda key: ep.rollout(ep.params.nominal(), key, lambda dx, dy: -(dx ** 2 + dy ** 2),
+                                       mode="ctc", record=True))
     psi, R, st, fell, traj = f(jax.random.PRNGKey(0))
     s = env.summarize(jax.device_get(st), np.asarray(fell), ep.horizon)
     assert s["fell"] == 0 and bool(np.all(np.asarray(traj["live"])))
@@ -164,9 +164,12 @@ def test_mirrored_policy_on_the_other_stance_leg():
     k0 = int(np.flatnonzero(ep.ref.stance == ep.stance)[5])
     k1 = int(np.flatnonzero(ep.ref.stance != ep.stance)[5])
     act = ep.policy(actor)
-    np.testing.assert_allclose(np.asarray(act(th, x, k0)), 0.5 * W @ x, rtol=1e-6)
-    np.testing.assert_allclose(np.asarray(act(th, x, k1)), (0.5 * W @ (x * [1, -1]))[perm], rtol=1e-6)
+    p = ep.params
+    np.testing.assert_allclose(np.asarray(act(p, th, x, k0)), 0.5 * W @ x, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(act(p, th, x, k1)), (0.5 * W @ (x * [1, -1]))[perm],
+                               rtol=1e-6)
     assert sorted(perm) == list(range(6)) and perm != list(range(6))
     off = env.Episode(dataclasses.replace(cfg, actor=dataclasses.replace(cfg.actor, mirror=False)),
                       reference=ep.ref)
-    np.testing.assert_allclose(np.asarray(off.policy(actor)(th, x, k1)), 0.5 * W @ x, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(off.policy(actor)(off.params, th, x, k1)), 0.5 * W @ x,
+                               rtol=1e-6)

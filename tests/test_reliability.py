@@ -3,7 +3,7 @@
 Runs use the quick config with the overrides test_train.py uses (``OVR``), so that every compiled
 program is a persistent-cache hit (tests/conftest.py's cache is handed to the subprocesses).
 
-* ``run_a`` -- the uninterrupted reference, trained in-process by ``train.train`` with the
+* ``run_a`` -- the uninterrupted reference, trained in-process by ``loop.train`` with the
   ``update`` program the seed-1 trainer has already traced (train.seed is not part of the program;
   a changed program would show up as a mismatch below, never as a silent pass); no trace files
   or figures (they cost a trace and do not enter the comparison).
@@ -13,7 +13,7 @@ program is a persistent-cache hit (tests/conftest.py's cache is handed to the su
   during the next checkpoint save), then ``--resume``d; ``c`` runs with
   ``train.checkpoint_every=10`` (no checkpoint yet) and gets SIGINT right after its first metrics
   row: the handler must write the checkpoint and exit with 130; then ``--resume --force`` with a
-  changed key that does not touch training (``train.eval_episodes``).
+  changed key that does not touch training (``compare.seeds``).
 
 Set ``ENAC_RELIABILITY_SEED`` to replay the SIGKILL moment of a failing run (it is printed in
 the assertion messages).
@@ -39,7 +39,8 @@ import pytest
 
 from enac_jax import cli, config
 from enac_jax.biped import episode as env
-from enac_jax.run import trainer as train
+from enac_jax.run import checkpoint, loop
+from enac_jax.run.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parent.parent
 OVR = ["enac.batch_size=2", "train.updates=3", "train.checkpoint_every=1", "enac.eps_kl=2.0"]
@@ -217,7 +218,7 @@ class _Orchestra(threading.Thread):
                 self.info["c_steps_at_exit"] = _steps(self.c)
                 self.info["c_rows_at_exit"] = _rows(self.c)
                 self._start("c_resume", ["train", "--resume", str(self.c), "--force", "--set",
-                                         "train.eval_episodes=2", "--no-progress"])
+                                         "compare.seeds=2", "--no-progress"])
             if all(n in P and P[n].done() for n in ("b_resume", "c_resume")):
                 self.info["wall_s"] = {n: round(p.t1 - p.t0, 1) for n, p in P.items()}
                 return
@@ -262,24 +263,24 @@ def runs(orchestra):
 def trainer1():
     """A Trainer of the same config with train.seed=1 (an Episode and a TrainState template)."""
     cfg = config.load("quick", OVR + ["train.seed=1"])
-    return train.Trainer(cfg)
+    return Trainer(cfg)
 
 
 def _train_in_process(trainer, cfg, out, **kw):
     """train.train with ``trainer`` (its jitted update already traced); no trace files, no figures."""
     from enac_jax.report import figures as plots
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(train, "Trainer", lambda c, episode=None: trainer)
-        mp.setattr(train, "_save_traces", lambda *a, **k: None)
+        mp.setattr(loop, "Trainer", lambda c, episode=None: trainer)
+        mp.setattr(loop, "save_traces", lambda *a, **k: None)
         mp.setattr(plots, "plot_run", lambda run: [])
-        return train.train(cfg, out, progress=False, **kw)
+        return loop.train(cfg, out, progress=False, **kw)
 
 
 @pytest.fixture(scope="module")
 def run_a(trainer1, tmp_path_factory):
     """The uninterrupted reference run (seed 0), in-process, sharing trainer1's update program."""
     cfg0 = config.load("quick", OVR)
-    t0 = train.Trainer(cfg0)
+    t0 = Trainer(cfg0)
     t0.update = trainer1.update
     return _train_in_process(t0, cfg0, tmp_path_factory.mktemp("inproc") / "a")
 
@@ -289,7 +290,7 @@ def run_a(trainer1, tmp_path_factory):
 def injected(trainer1):
     """ONE jitted program: a batch of 4 two-step episodes from the reset state -- 0 normal,
     1 qpos all NaN, 2 a NaN compensation torque (the physics blows up from a finite state),
-    3 base below fall.min_base_height -- then Trainer._update on injected batches built from
+    3 base below fall.min_base_height -- then Trainer.make_update() on injected batches built from
     them: rows [0, 2] (half fell: masked, update proceeds), then all four rows (3/4: skipped)."""
     tr = trainer1
     ep, cfg = tr.ep, tr.cfg
@@ -307,7 +308,7 @@ def injected(trainer1):
             ret=jnp.sum(outs["r"], -1), sig=z(jnp.ones_like(dz[..., 0])))
 
     def program(ts, key):
-        s = ep.reset(key)
+        s = ep.reset(ep.params, key)
         q = s.d.qpos
         qpos = jnp.stack([q, jnp.full_like(q, jnp.nan), q, q.at[2].set(low)])
         batch = jax.tree_util.tree_map(lambda x: jnp.stack([x] * 4), s)
@@ -316,7 +317,7 @@ def injected(trainer1):
 
         def episode(s0, u0):
             def body(si, _):
-                ns, out = ep.step(si, u0, tr.reward_fn)
+                ns, out = ep.step(ep.params, si, u0, tr.reward_fn)
                 return ns, (ns, out)
             return jax.lax.scan(body, s0, None, length=2)[1]
 
@@ -332,7 +333,7 @@ def injected(trainer1):
             pick = lambda x: x[np.asarray(rows)]
             t.rollouts = lambda theta, key, n, **kw: (pick(psi), pick(R),
                                                       jax.tree_util.tree_map(pick, st), pick(fell), None)
-            return t._update(ts)
+            return t.make_update()(ts)
 
         ts1, m1 = update_on([0, 2], ts)
         ts2, m2 = update_on([0, 1, 2, 3], ts1)
@@ -381,11 +382,11 @@ def test_injected_faults_masked_out_of_enac(injected, trainer1):
     assert bool(m1["stepped"])
     assert not np.array_equal(np.asarray(ts1.theta), np.asarray(ts0.theta))
     # exactly one rollout entered the statistics (n = 1, scaled by post_step_decay after the step)
-    assert float(ts1.stats.n) == pytest.approx(trainer1.cfg.enac.post_step_decay * 1.0)
+    assert float(ts1.lstate.stats.n) == pytest.approx(trainer1.cfg.enac.post_step_decay * 1.0)
     # all four rows: 3 of 4 fell or went NaN > max_fall_fraction: skipped, counted
     assert int(m2["fell"]) == 3 and float(m2["fall_fraction"]) == 0.75 and bool(m2["skipped"])
     for ts in (ts1, ts2):
-        assert _all_finite((ts.theta, ts.opt_state, ts.stats, ts.w_ref))
+        assert _all_finite((ts.theta, ts.lstate.opt_state, ts.lstate.stats, ts.lstate.w_ref))
     for m in (m1, m2):
         assert all(np.isfinite(float(v)) for v in m.values()), m
 
@@ -396,9 +397,9 @@ def test_skipped_update_keeps_theta(injected):
     ts1, ts2, m2 = injected["ts1"], injected["ts2"], injected["m2"]
     assert bool(m2["skipped"]) and not bool(m2["stepped"])
     np.testing.assert_array_equal(np.asarray(ts2.theta), np.asarray(ts1.theta))
-    assert _leaves_equal(ts2.opt_state, ts1.opt_state)
-    assert _leaves_equal(ts2.stats, ts1.stats) and _leaves_equal(ts2.w_ref, ts1.w_ref)
-    assert float(ts1.stats.n) > 0                        # there were carried statistics to step on
+    assert _leaves_equal(ts2.lstate.opt_state, ts1.lstate.opt_state)
+    assert _leaves_equal(ts2.lstate.stats, ts1.lstate.stats) and _leaves_equal(ts2.lstate.w_ref, ts1.lstate.w_ref)
+    assert float(ts1.lstate.stats.n) > 0                        # there were carried statistics to step on
     # the key and the update counter still advance
     assert int(ts2.update) == int(ts1.update) + 1
     assert not np.array_equal(np.asarray(ts2.key), np.asarray(ts1.key))
@@ -462,11 +463,11 @@ def test_output_folder_not_writable_chmod(overlap, tmp_path, capsys):
 
 def test_output_folder_not_writable_simulated(overlap, tmp_path, capsys, monkeypatch):
     """The same refusal where the test cannot take write permission away (root): os.access, the
-    check enac_jax.run.trainer.check_out_dir makes before touching anything, reports the folder read-only."""
+    check enac_jax.run.loop.check_out_dir makes before touching anything, reports the folder read-only."""
     ro = tmp_path / "ro"
     ro.mkdir()
     real = os.access
-    monkeypatch.setattr(train.os, "access", lambda p, mode, **kw: (
+    monkeypatch.setattr(loop.os, "access", lambda p, mode, **kw: (
         False if (mode & os.W_OK and Path(p).resolve().is_relative_to(ro.resolve())) else real(p, mode, **kw)))
     for out, what in ((ro / "run", "parent not writable"), (ro, "not writable")):
         rc = cli.main(TRAIN[:1] + ["--out", str(out)] + TRAIN[1:])
@@ -485,13 +486,13 @@ def seed1_update(trainer1):
 
 def test_seed1_first_update_is_finite(overlap, seed1_update):
     ts0, ts1, m = seed1_update
-    assert _all_finite((ts1.theta, ts1.stats, ts1.opt_state)) and np.isfinite(float(m["ret"]))
+    assert _all_finite((ts1.theta, ts1.lstate.stats, ts1.lstate.opt_state)) and np.isfinite(float(m["ret"]))
 
 
 def test_different_seed_gives_different_rollouts(run_a, seed1_update):
     ts0, ts1, m = seed1_update
     row0 = _rows(run_a)[0]
-    ta1, _ = train.restore_state(run_a, ts0, step=1)
+    ta1, _ = checkpoint.restore_state(run_a, ts0, step=1)
     assert float(m["ret"]) != row0["ret"]
     assert float(m["zmp_rms_mm"]) != row0["zmp_rms_mm"]
     assert not np.array_equal(np.asarray(ts1.theta), np.asarray(ta1.theta))
@@ -529,10 +530,10 @@ def run_copy(run_a, tmp_path):
 @pytest.mark.parametrize("how", sorted(CORRUPTIONS))
 def test_corrupt_latest_checkpoint_falls_back_with_warning(run_copy, trainer1, capfd, how):
     tmpl = trainer1.init_state()
-    good2, _ = train.restore_state(run_copy, tmpl, step=2)
+    good2, _ = checkpoint.restore_state(run_copy, tmpl, step=2)
     capfd.readouterr()
     CORRUPTIONS[how](run_copy / "checkpoints" / "3")
-    ts, step = train.restore_state(run_copy, tmpl)
+    ts, step = checkpoint.restore_state(run_copy, tmpl)
     err = capfd.readouterr().err
     assert step == 2, err
     assert "warning: checkpoint 3 unreadable" in err, err
@@ -542,12 +543,12 @@ def test_corrupt_latest_checkpoint_falls_back_with_warning(run_copy, trainer1, c
 def test_leftover_tmp_dir_of_a_killed_save_is_ignored(run_copy, trainer1):
     """What a SIGKILL during an Orbax save leaves behind: a partial '<step>.orbax-checkpoint-tmp-*'."""
     tmpl = trainer1.init_state()
-    good3, _ = train.restore_state(run_copy, tmpl)
+    good3, _ = checkpoint.restore_state(run_copy, tmpl)
     tmp = run_copy / "checkpoints" / "4.orbax-checkpoint-tmp-1700000000000000"
     shutil.copytree(run_copy / "checkpoints" / "3", tmp)
     _truncate(_data_files(tmp)[-1])
     (tmp / "commit_success.txt").unlink(missing_ok=True)
-    ts, step = train.restore_state(run_copy, tmpl)
+    ts, step = checkpoint.restore_state(run_copy, tmpl)
     assert step == 3 and _leaves_equal(ts, good3)
 
 
@@ -559,13 +560,13 @@ def test_corrupt_latest_step_folder_falls_back(run_a, run_copy, trainer1, capfd,
     step 2 must not get stuck behind the broken step 3 (Orbax skips saves older than its newest)."""
     d = run_copy / "checkpoints" / "3"
     tmpl = trainer1.init_state()
-    good2, _ = train.restore_state(run_copy, tmpl, step=2)
+    good2, _ = checkpoint.restore_state(run_copy, tmpl, step=2)
     if how == "delete_item_folder":
         shutil.rmtree(d / "default")
     else:
         shutil.rmtree(d)
         d.mkdir()
-    ts, step = train.restore_state(run_copy, tmpl)
+    ts, step = checkpoint.restore_state(run_copy, tmpl)
     err = capfd.readouterr().err
     assert step == 2 and _leaves_equal(ts, good2), err
     assert "warning: checkpoint 3 unreadable" in err, err
@@ -576,8 +577,8 @@ def test_corrupt_latest_step_folder_falls_back(run_a, run_copy, trainer1, capfd,
     assert "unreadable checkpoints 3 moved to" in err, err
     assert (run_copy / "checkpoints_unreadable" / "3").is_dir()
     assert _steps(run_copy) == [1, 2, 3] and _rows(run_copy) == _rows(run_a)
-    ts3, step = train.restore_state(run_copy, tmpl)
-    ta, _ = train.restore_state(run_a, tmpl)
+    ts3, step = checkpoint.restore_state(run_copy, tmpl)
+    ta, _ = checkpoint.restore_state(run_a, tmpl)
     assert step == 3 and _leaves_equal(ts3, ta)
 
 
@@ -586,13 +587,13 @@ def test_bit_flip_in_latest_checkpoint_is_detected(run_copy, trainer1, capfd):
     """Fixed: a flipped byte in the array data (here stats.A) was restored silently. The state's
     sha256 (checkpoints/<step>.sha256) no longer matches: warning, fallback to step 2."""
     tmpl = trainer1.init_state()
-    good2, _ = train.restore_state(run_copy, tmpl, step=2)
+    good2, _ = checkpoint.restore_state(run_copy, tmpl, step=2)
     p = _data_files(run_copy / "checkpoints" / "3")[-1]      # the largest array-data file
     b = bytearray(p.read_bytes())
     b[len(b) // 2] ^= 0x40
     p.write_bytes(bytes(b))
     capfd.readouterr()
-    ts, step = train.restore_state(run_copy, tmpl)
+    ts, step = checkpoint.restore_state(run_copy, tmpl)
     err = capfd.readouterr().err
     assert step == 2 and _leaves_equal(ts, good2), err
     assert "warning: checkpoint 3 unreadable (checksum mismatch)" in err, err
@@ -606,19 +607,19 @@ def test_checksum_files_written_verified_and_pruned(run_copy, trainer1, capfd):
     d = run_copy / "checkpoints"
     tmpl = trainer1.init_state()
     assert sorted(p.name for p in d.glob("*.sha256*")) == ["1.sha256", "2.sha256", "3.sha256"]
-    good3, _ = train.restore_state(run_copy, tmpl)
-    assert (d / "3.sha256").read_text().strip() == train._checksum(jax.device_get(good3))
+    good3, _ = checkpoint.restore_state(run_copy, tmpl)
+    assert (d / "3.sha256").read_text().strip() == checkpoint.checksum(jax.device_get(good3))
     (d / "3.sha256").unlink()
     capfd.readouterr()
-    ts, step = train.restore_state(run_copy, tmpl)
+    ts, step = checkpoint.restore_state(run_copy, tmpl)
     err = capfd.readouterr().err
     assert step == 3 and _leaves_equal(ts, good3) and "checkpoint 3 has no checksum file" in err, err
-    mgr = train._ckpt_manager(run_copy)
-    assert train._save(mgr, good3, 4)
+    mgr = checkpoint.manager(run_copy)
+    assert checkpoint.save(mgr, good3, 4)
     mgr.close()
     assert _steps(run_copy) == [2, 3, 4]
     assert sorted(p.name for p in d.glob("*.sha256*")) == ["2.sha256", "4.sha256"]
-    ts, step = train.restore_state(run_copy, tmpl)
+    ts, step = checkpoint.restore_state(run_copy, tmpl)
     assert step == 4 and _leaves_equal(ts, good3)
 
 
@@ -656,8 +657,8 @@ def test_sigkill_at_random_point_then_resume_equals_uninterrupted(runs, run_a):
     rows_a, rows_b = _rows(run_a), _rows(runs.b)
     assert [r["update"] for r in rows_b] == [0, 1, 2], msg        # no duplicated or missing rows
     assert rows_b == rows_a, msg
-    _, _, tb = train.load_run(runs.b)
-    ta, _ = train.restore_state(run_a, tb)
+    _, _, tb = loop.load_run(runs.b)
+    ta, _ = checkpoint.restore_state(run_a, tb)
     np.testing.assert_array_equal(np.asarray(tb.theta), np.asarray(ta.theta), err_msg=msg)
     assert _leaves_equal(tb, ta), msg                              # optimizer state, statistics, key
     assert _steps(runs.b) == [1, 2, 3] and (runs.b / "traces_last.npz").exists(), msg
@@ -678,8 +679,8 @@ def test_sigint_saves_checkpoint_exits_130_and_resumes(runs, run_a, trainer1):
     assert f"interrupted: checkpoint at update {done}; continue with --resume" in P["c"].text(), msg
     assert P["c_resume"].rc == 0, msg
     assert _rows(runs.c) == _rows(run_a), msg
-    tc, step = train.restore_state(runs.c, trainer1.init_state())
-    ta, _ = train.restore_state(run_a, trainer1.init_state())
+    tc, step = checkpoint.restore_state(runs.c, trainer1.init_state())
+    ta, _ = checkpoint.restore_state(run_a, trainer1.init_state())
     assert step == 3
     assert _leaves_equal(tc, ta), msg
 
@@ -695,13 +696,13 @@ def test_resume_with_changed_key_refuses_listing_it_force_proceeds(runs, capsys)
     # --force with a changed key proceeds (run c was resumed that way, to the same result)
     c = runs.procs["c_resume"]
     assert c.rc == 0 and "config differs" not in c.text(), c.describe()
-    assert "train.eval_episodes=2" in c.args
+    assert "compare.seeds=2" in c.args
     # ... and records the config it trained on: config.yaml rewritten, the changed key printed
-    assert "config.yaml updated: train.eval_episodes 4 -> 2" in c.text(), c.describe()
+    assert "config.yaml updated: compare.seeds 5 -> 2" in c.text(), c.describe()
     saved_c = config.load(runs.c / "config.yaml")
-    assert saved_c.train.eval_episodes == 2
+    assert saved_c.compare.seeds == 2
     started = config.load("quick", OVR + ["train.checkpoint_every=10"])
-    assert config.diff(started, saved_c) == ["train.eval_episodes"]
+    assert config.diff(started, saved_c) == ["compare.seeds"]
     assert not (runs.c / "config.yaml.tmp").exists()
 
 
@@ -716,7 +717,7 @@ def test_same_seed_reproducible_and_run_info(runs, run_a):
     assert _rows(runs.b) == rows_a == _rows(runs.c)
     assert len(rows_a) == 3
     print("CLI runs:", json.dumps({k: v for k, v in info.items() if "rows" not in k}))
-    metas = [json.loads((run / train.MARKER).read_text()) for run in (run_a, runs.b, runs.c)]
+    metas = [json.loads((run / loop.MARKER).read_text()) for run in (run_a, runs.b, runs.c)]
     for run, meta in zip((run_a, runs.b, runs.c), metas):
         assert meta["seed"] == 0
         for pkg in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "orbax-checkpoint", "numpy", "optax", "flax"):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from enac_jax import config
-from enac_jax.run import trainer as train
+from enac_jax.run import loop as train
 from enac_jax.run.evaluate import evaluate_run
 
 OVR = ["enac.batch_size=2", "train.updates=3", "train.checkpoint_every=1", "enac.eps_kl=2.0"]

@@ -143,7 +143,7 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
             dump(cfg, out / "config.yaml")
             (out / MARKER).write_text(json.dumps(_env_info(cfg), indent=1))
             metrics_path.write_text("")
-        _save_traces(tr, ts.theta, out / "traces_first.npz", write=main)
+        save_traces(tr, ts.theta, out / "traces_first.npz", write=main)
     if main:
         print(f"ACTOR '{cfg.actor.kind}/{cfg.actor.layout}': {tr.K} parameters; {tr.batch} "
               f"rollouts/update, {tr.ep.horizon} steps/rollout", file=sys.stderr)
@@ -190,7 +190,7 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
     if bar is not None:
         bar.close()
     if int(ts.update) >= total:
-        _save_traces(tr, ts.theta, out / "traces_last.npz", write=main)
+        save_traces(tr, ts.theta, out / "traces_last.npz", write=main)
         if main:
             try:
                 from ..report import figures
@@ -204,7 +204,7 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
     return out
 
 
-def _save_traces(tr: Trainer, theta, path: Path, write: bool = True):
+def save_traces(tr: Trainer, theta, path: Path, write: bool = True):
     st, fell, traj = tr.evaluate(theta, jax.random.PRNGKey(0), mode="mean", record=True, n=1,
                                  params=tr.ep.params.nominal())   # collective: every process runs it
     if not write:
