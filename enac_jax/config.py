@@ -99,7 +99,7 @@ class ControllerConfig:
     gains: GainsConfig = field(default_factory=GainsConfig)
     torque_limit_scale: float = f(1.0, lo=0.0, lo_open=True)
     # which soles the projected form treats as rigid contacts: "stance" (the window's stance sole
-    # only; measured best on MEXONE, see the issue notes), "reference" (the plan's schedule, a
+    # only; measured best on MEXONE: RESULTS §1), "reference" (the plan's schedule, a
     # landing sole once loaded) or "measured" (sole forces > 2 % of the weight)
     contacts: Literal["reference", "measured", "stance", "blend"] = "stance"
     blend_gain: float = f(3.0, lo=0.0)          # "blend": weight = gain × planned load share

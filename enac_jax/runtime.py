@@ -1,17 +1,17 @@
 """Process-wide JAX settings for the command line (``enac-jax …``), applied before JAX starts.
 
 * A persistent XLA compilation cache, so that a second run of the same config loads its compiled
-  programs instead of compiling them again (H100, ``configs/gpu.yaml``: time to the learning
-  target 59 s cold, 16 s warm; RESULTS §5d, measured with autotune level 0). Directory:
+  programs instead of compiling them again (H100, ``--config gpu``: time to the learning
+  target 59 s cold, 16 s warm; RESULTS §5, measured with autotune level 0). Directory:
   ``$ENAC_JAX_CACHE_DIR``, else ``$XDG_CACHE_HOME/enac-jax/xla``, else ``~/.cache/enac-jax/xla``;
   ``ENAC_JAX_CACHE_DIR=""`` turns it off. A cache directory already configured
   (``JAX_COMPILATION_CACHE_DIR``, or ``jax.config`` in the calling process) wins.
 
-XLA_FLAGS are left as the user set them. Session 3 added ``--xla_gpu_autotune_level=0`` on GPUs for
-a shorter compile; measured like for like on one H200 (RESULTS §5e) it makes the MJX step ~20 %
-slower (full step 2.72 → 2.25 M env-steps/s at batch 16384) and saves only ~4 s of the update's
-cold compile (44.5 → 40.8 s to the learning target), so it is no longer the default. Set it
-yourself for short, cold runs.
+XLA_FLAGS are left as the user set them. ``--xla_gpu_autotune_level=0`` shortens a cold GPU
+compile, but measured like for like on one H200 (RESULTS §4) it makes the MJX step ~20 % slower
+(full step 2.72 → 2.25 M env-steps/s at batch 16384) and saves only ~4 s of the update's cold
+compile (44.5 → 40.8 s to the learning target), so it is not set here. Set it yourself for
+short, cold runs.
 
 The library itself (``import enac_jax``) changes no global setting; only the CLI calls this.
 """

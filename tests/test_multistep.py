@@ -91,7 +91,7 @@ def test_continuous_across_step_borders(setup):
     mis = np.array([_acc_mismatch(ref.q0, ref.ddq0, i, dt, nq, nv) for i in range(1, ref.horizon - 1)])
     at_border = np.r_[borders - 1, borders] - 1                        # samples b−1 and b
     assert mis[at_border].max() <= np.delete(mis, at_border).max()
-    # negative control: two separately solved one-step windows (the old chained "ten steps") jump
+    # negative control: two separately solved one-step windows (chained one-step windows) jump
     g2 = dataclasses.replace(cfg.gait, window_steps=1, window_step=cfg.gait.window_step + 1)
     two = gait.build_reference(m, spec, g2)
     assert two.info["window_start"] == pytest.approx(ref.info["window_start"] + borders[0] * dt)

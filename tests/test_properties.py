@@ -108,9 +108,9 @@ def test_triangular_in_unit_interval(x, abc, ls, rs):
 
 @pytest.mark.parametrize("w", [1e-19, 1e-20, 1.334957e-31])
 def test_triangular_gradient_finite_for_tiny_widths(w):
-    """Fixed bug: for 0 < width < ~1e-19 the VJP of (c - x) / (c - b) formed 1 / (c - b)**2, whose
-    float32 square underflowed (d/db = +inf, d/dc = -inf at x=5e-21, a=b=0, c=1e-20). Widths below
-    fuzzy._min_width are now the crisp step of a zero width."""
+    """For 0 < width < ~1e-19 a naive VJP of (c - x) / (c - b) forms 1 / (c - b)**2, whose float32
+    square underflows (d/db = +inf, d/dc = -inf at x=5e-21, a=b=0, c=1e-20). Widths below
+    fuzzy's minimum width are the crisp step of a zero width: the gradient stays finite."""
     g = _tri_grad(np.float32(w / 2), np.float32(0), np.float32(0), np.float32(w))
     assert all(np.isfinite(float(v)) for v in g), g
 

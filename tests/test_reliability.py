@@ -1,4 +1,4 @@
-"""Reliability (issue 7): interruptions, corrupted checkpoints, faults in rollouts, bad input, seeds.
+"""Reliability: interruptions, corrupted checkpoints, faults in rollouts, bad input, seeds.
 
 Runs use the quick config with the overrides test_train.py uses (``OVR``), so that every compiled
 program is a persistent-cache hit (tests/conftest.py's cache is handed to the subprocesses).
@@ -392,8 +392,9 @@ def test_injected_faults_masked_out_of_enac(injected, trainer1):
 
 
 def test_skipped_update_keeps_theta(injected):
-    """Fixed bug: a skipped update only zeroed the mask, and enac.enac_update still stepped on the
-    statistics carried from earlier updates (post_step_decay > 0, n > 0, gate open)."""
+    """A skipped update keeps θ and the learner's state as they were: zeroing the mask alone is not
+    enough, since enac.enac_update would still step on the statistics carried from earlier
+    updates (post_step_decay > 0, n > 0, gate open)."""
     ts1, ts2, m2 = injected["ts1"], injected["ts2"], injected["m2"]
     assert bool(m2["skipped"]) and not bool(m2["stepped"])
     np.testing.assert_array_equal(np.asarray(ts2.theta), np.asarray(ts1.theta))
@@ -555,9 +556,10 @@ def test_leftover_tmp_dir_of_a_killed_save_is_ignored(run_copy, trainer1):
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 @pytest.mark.parametrize("how", ["delete_item_folder", "empty_step_folder"])
 def test_corrupt_latest_step_folder_falls_back(run_a, run_copy, trainer1, capfd, how):
-    """Fixed bug: one CheckpointManager was reused for the fallback loop, and after the failed
-    restore of a step without its item folder every older step failed too. Then a resume from
-    step 2 must not get stuck behind the broken step 3 (Orbax skips saves older than its newest)."""
+    """A step without its item folder (or an empty one) falls back to the older step: each step is
+    tried with a fresh CheckpointManager, since after a failed restore a reused one fails every
+    older step too. A resume from step 2 then does not get stuck behind the broken step 3 (Orbax
+    skips saves older than its newest)."""
     d = run_copy / "checkpoints" / "3"
     tmpl = trainer1.init_state()
     good2, _ = checkpoint.restore_state(run_copy, tmpl, step=2)
@@ -584,8 +586,8 @@ def test_corrupt_latest_step_folder_falls_back(run_a, run_copy, trainer1, capfd,
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 def test_bit_flip_in_latest_checkpoint_is_detected(run_copy, trainer1, capfd):
-    """Fixed: a flipped byte in the array data (here stats.A) was restored silently. The state's
-    sha256 (checkpoints/<step>.sha256) no longer matches: warning, fallback to step 2."""
+    """A flipped byte in the array data (here stats.A), which Orbax restores silently, is caught
+    by the state's sha256 (checkpoints/<step>.sha256): warning, fallback to step 2."""
     tmpl = trainer1.init_state()
     good2, _ = checkpoint.restore_state(run_copy, tmpl, step=2)
     p = _data_files(run_copy / "checkpoints" / "3")[-1]      # the largest array-data file
@@ -625,9 +627,8 @@ def test_checksum_files_written_verified_and_pruned(run_copy, trainer1, capfd):
 
 # --------------------------------------------------------------------------- interruptions
 def test_sigint_between_state_advance_and_row_write_loses_no_row(trainer1, tmp_path):
-    """Fixed bug: the loop set 'ts = new_ts' before the update's row was written, so a SIGINT in
-    between saved checkpoint u+1 while metrics.jsonl ended at row u-1. The state now advances
-    only after its row is on disk."""
+    """The state advances only after its metrics row is on disk: a SIGINT between the two must
+    never save checkpoint u+1 while metrics.jsonl ends at row u-1."""
     out = tmp_path / "run"
     real = json.dumps
     hit = []

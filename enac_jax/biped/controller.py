@@ -132,8 +132,8 @@ def estimated_rne(mx_hat, d, qacc):
     model's point serves the estimated model too: ``cdof``, ``cvel`` and ``cdof_dot`` are pure
     kinematics in that frame and are reused as they are. Only the estimated link inertias
     ``cinert`` are formed (one flat pass over the bodies), then one Newton-Euler pass (two tree
-    sweeps) gives Ĥ qacc + ĥ. Skipped: the estimated model's ``com_pos`` and ``com_vel``
-    (two more tree sweeps), which the earlier version recomputed.
+    sweeps) gives Ĥ qacc + ĥ. Not needed, and not computed: the estimated model's ``com_pos``
+    and ``com_vel`` (two more tree sweeps).
     """
     xipos = d.xpos + jnp.einsum("bij,bj->bi", d.xmat, mx_hat.body_ipos)
     off = xipos - d.subtree_com[np.asarray(mx_hat.body_rootid)]

@@ -370,7 +370,7 @@ class Episode:
         'mean' (σ = 0), 'ctc' (u = 0).
 
         ``actor_apply(θ, x) -> μ`` is the ACTOR, ``sigma_fn(r̂) -> σ`` the SAM's eq. (4) and
-        ``score_fn(apply, θ, σ, ε) -> (u, ∇θ log π(u))`` the sampler with its score
+        ``score_fn(apply, θ, x, σ, ε, noise) -> (u, ∇θ log π(u))`` the sampler with its score
         (:func:`enac_jax.learn.policy.sample_with_score`; needed in stochastic mode).
 
         Returns (psi, R, stats: EpisodeStats, fell, traj) where traj holds per-step records if
@@ -404,8 +404,8 @@ class Episode:
                     sigma = sigma_fn(s.r)
                     eps = jax.random.normal(kk, (6,), jnp.float32)
                     noise = eps if explore is None else explore * eps
-                    u_new, g = score_fn(lambda th: act(params, th, x, s.k), theta, sigma, eps,
-                                        noise)
+                    u_new, g = score_fn(lambda th, x: act(params, th, x, s.k), theta, x, sigma,
+                                        eps, noise)
                     u = jnp.where(decide, u_new, u_prev)
                     g = jnp.where(decide, g, 0.0)
             was_live = ~s.done

@@ -1,4 +1,4 @@
-# `enac-jax compare --config compare --out runs/compare` (issue 6): every learner ×
+# `enac-jax compare --config compare --out runs/compare`: every learner ×
 # policy representation × seed with the same rollout budget.
 #
 # Budget (CPU-sized): 20 updates × 32 rollouts = 640 rollouts per run, for every learner (the

@@ -1,6 +1,6 @@
 # One GPU: large batches (N ≫ K: the ENAC least squares is well posed every update).
 sim:
-  solver_iterations: 1   # RESULTS §1b: CTC ZMP moves ≤ 3 mm; H100 full step 1.56 → 2.31 M env-steps/s at 16384 (§5d)
+  solver_iterations: 1   # RESULTS §1: CTC ZMP moves ≤ 3 mm; H100 full step 1.56 → 2.31 M env-steps/s at 16384 (§4)
 enac:
   mode: batched
   batch_size: 4096
