@@ -35,6 +35,7 @@ from jax.flatten_util import ravel_pytree
 
 __all__ = [
     "EnacStats",
+    "all_finite",
     "stats_init",
     "stats_update",
     "stats_solve",
@@ -388,7 +389,8 @@ class EnacUpdate(NamedTuple):
 __all__.append("EnacUpdate")
 
 
-def _all_finite(tree):
+def all_finite(tree):
+    """True where every leaf of ``tree`` is finite (a scalar bool array; True for no leaves)."""
     leaves = jax.tree_util.tree_leaves(tree)
     ok = jnp.asarray(True)
     for leaf in leaves:
@@ -455,7 +457,7 @@ def enac_update(
     new_stats = stats_update(stats, psi, returns, mask, forgetting)
     w, J = stats_solve(new_stats, ridge, rcond=rcond, equilibrate=equilibrate)
     w = w.astype(theta.dtype)
-    finite = _all_finite(new_stats) & _all_finite(w) & jnp.isfinite(J)
+    finite = all_finite(new_stats) & all_finite(w) & jnp.isfinite(J)
     angle = gate_angle(w, w_ref)
     open_ = gate_open(angle, gate_eps) & finite & (new_stats.n > 0)
 
@@ -464,7 +466,7 @@ def enac_update(
     opt = optax.with_extra_args_support(optimizer)  # plain transformations ignore `fisher`
     updates, cand_opt_state = opt.update(-w_safe, opt_state, theta, fisher=fisher)
     cand_theta = optax.apply_updates(theta, updates)
-    stepped = open_ & _all_finite(cand_theta) & _all_finite(cand_opt_state)
+    stepped = open_ & all_finite(cand_theta) & all_finite(cand_opt_state)
 
     theta_out = jnp.where(stepped, cand_theta, theta)
     opt_state_out = _select(stepped, cand_opt_state, opt_state)

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from ..enac import _all_finite as _finite
+from ..enac import all_finite as _finite
 
 __all__ = ["CmaesState", "cmaes_init", "cmaes_sample", "cmaes_update", "default_population_size",
            "evosax_version"]

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ..enac import _all_finite
+from ..enac import all_finite
 
 __all__ = [
     "optimal_baseline",
@@ -140,12 +140,12 @@ def reinforce_update(theta, opt_state, psi, returns, mask=None, *,
     psi_m, R_m, keep = _masked(psi, returns, mask)
     g, b = reinforce_gradient(psi_m, R_m, keep)
     g = g.astype(theta.dtype)
-    finite = _all_finite(g) & _all_finite(b)
+    finite = all_finite(g) & all_finite(b)
     have = jnp.any(keep)
     g_safe = jnp.where(finite, g, 0.0)
     updates, cand_opt = optimizer.update(-g_safe, opt_state, theta)
     cand_theta = optax.apply_updates(theta, updates)
-    stepped = finite & have & _all_finite(cand_theta) & _all_finite(cand_opt)
+    stepped = finite & have & all_finite(cand_theta) & all_finite(cand_opt)
     theta_out = jnp.where(stepped, cand_theta, theta)
     opt_out = jax.tree_util.tree_map(lambda a, c: jnp.where(stepped, a, c), cand_opt, opt_state)
     return ReinforceUpdate(theta_out, opt_out, g, b, stepped)
