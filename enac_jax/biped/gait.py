@@ -245,11 +245,6 @@ def plan_walk(cfg_gait) -> Plan:
                 feet_vel=feet_vel, contact=contact, phase=phase, step=step, arm=arm, arm_vel=arm_vel)
 
 
-def cart_table_zmp(plan: Plan) -> np.ndarray:
-    """ZMP of the cart-table model along the plan: p = c − (zc/g) c̈."""
-    return plan.com[:, :2] - plan.com[:, 2:3] / G * plan.com_acc[:, :2]
-
-
 # --------------------------------------------------------------------------- whole-body IK
 class _IK:
     def __init__(self, m: mujoco.MjModel, spec: RobotSpec):

@@ -36,11 +36,6 @@ def zmp_deviation(F, F0, l1, l2, l3):
     return dx, dy
 
 
-def sensor_offsets(l1, l2, l3):
-    """(4, 2) positions of F1..F4 relative to the sole centre, as eq. (2) implies."""
-    return jnp.array([[l1, -0.5 * l3], [l1, 0.5 * l3], [-l2, -0.5 * l3], [-l2, 0.5 * l3]])
-
-
 def center_of_pressure(F, points_xy):
     """Centre of pressure of vertical forces F (..., n) at points (..., n, 2); both feet in DSP.
 
