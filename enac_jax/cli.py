@@ -18,7 +18,8 @@ def _parser():
     p = argparse.ArgumentParser(prog="enac-jax", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
     t = sub.add_parser("train", help="train the compensator with ENAC")
-    t.add_argument("--config", default="quick", help=CFG_HELP)
+    t.add_argument("--config", default=None, help=CFG_HELP + " (default quick; with --resume: "
+                   "the run's own config.yaml)")
     t.add_argument("--out", default=None, help="run folder (default runs/<config name>)")
     t.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     t.add_argument("--resume", default=None, metavar="DIR", help="continue a run to train.updates")
@@ -126,13 +127,14 @@ def _dispatch(args) -> int:
             from .config import ConfigError
             if not (run / "enac_run.json").exists():
                 raise ConfigError(f"{run}: not an enac-jax run folder (nothing to resume)")
-            cfg_path = run / "config.yaml" if args.config == "quick" else args.config
+            cfg_path = run / "config.yaml" if args.config is None else args.config
             cfg = _load_cfg(cfg_path, args.overrides)
             resume_config_check(run, cfg, args.force)
             train(cfg, run, resume=True, progress=not args.no_progress)
             return 0
-        cfg = _load_cfg(args.config, args.overrides)
-        out = Path(args.out) if args.out else Path("runs") / Path(args.config).stem
+        name = args.config or "quick"
+        cfg = _load_cfg(name, args.overrides)
+        out = Path(args.out) if args.out else Path("runs") / Path(name).stem
         train(cfg, out, init_from=args.init_from, overwrite=args.overwrite,
               progress=not args.no_progress)
         return 0
@@ -144,9 +146,15 @@ def _dispatch(args) -> int:
             print(json.dumps(evaluate_run(cfg, tr, ts, heldout_model=not args.no_heldout_model), indent=1))
             return 0
         from .config import ConfigError
-        if not args.config:
+        if args.run:      # CTC alone on the run's own condition
+            from .run.loop import MARKER
+            if not (Path(args.run) / MARKER).exists():
+                raise ConfigError(f"{args.run}: not an enac-jax run folder")
+            cfg = _load_cfg(Path(args.run) / "config.yaml", args.overrides)
+        elif not args.config:
             raise ConfigError("eval: give --run DIR, or --config NAME|FILE --controller ctc")
-        cfg = _load_cfg(args.config, args.overrides)
+        else:
+            cfg = _load_cfg(args.config, args.overrides)
         from .run.evaluate import ctc_summary
         s, traj, tr = ctc_summary(cfg)
         if args.out:

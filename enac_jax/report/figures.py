@@ -47,7 +47,7 @@ def plot_run(run: str | Path) -> list[Path]:
             out.append(run / fname)
     first, last = run / "traces_first.npz", run / "traces_last.npz"
     if first.exists():
-        tr = {"first (CTC alone)": np.load(first)}
+        tr = {"first (θ before learning)": np.load(first)}
         if last.exists():
             tr["last (learned)"] = np.load(last)
         for fname, key, ylab, title in (
