@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Where a control step's time goes on the device: a ``jax.profiler`` trace, summarised.
 
-    python benchmarks/profile_step.py [--config configs/gpu.yaml] [--batch 16384] [--steps 20]
+    python benchmarks/profile_step.py [--config gpu] [--batch 16384] [--steps 20]
         [--variants bare,full] [--set k=v ...] [--out DIR]
 
 For each variant (the same jitted functions as ``benchmarks/throughput.py``: ``bare`` = MJX step,
@@ -112,7 +112,7 @@ def main(argv=None) -> int:
     from enac_jax.config import ConfigError
     try:
         cfg, ep, tr = tp.build(a.config, a.overrides)
-        tp.window(ep, a.steps)
+        tp.check_steps(ep, a.steps)
     except (ConfigError, tp.BenchError) as e:
         print(f"profile_step.py: error: {e}", file=sys.stderr)
         return 2

@@ -3,7 +3,7 @@
 estimate of the efficiency on N GPUs.
 
     python benchmarks/scaling.py [--devices 1,2,4] [--batch 8] [--updates 3] [--seeds S]
-        [--episode synthetic|mjx] [--platform cpu|gpu] [--config FILE] [--set k=v ...]
+        [--episode synthetic|mjx] [--platform cpu|gpu] [--config NAME|FILE] [--set k=v ...]
         [--t1 SECONDS] [--t-serial SECONDS] [--gpus 2,4,8,16,32]
         [--bw-gbs 300] [--latency-us 10] [--rates B:STEPS_PER_S,...] [--out FILE.json]
     python benchmarks/scaling.py --estimate-only --t1 1.31 --batch 4096 \
@@ -65,16 +65,26 @@ REPO = Path(__file__).resolve().parent.parent
 def _synthetic_episode():
     import jax
     import jax.numpy as jnp
+    from flax import struct
 
     from enac_jax.biped.episode import EpisodeStats
 
-    class SyntheticEpisode:
-        """The rollout signature of env.Episode; ψ, R from the key and θ (no physics)."""
-        horizon = 1
-        _fixed_dev = None          # the σ = 0 evaluation of compare.vmapped_seeds: no deviation
+    @struct.dataclass
+    class SyntheticParams:
+        """The condition of the stand-in: only an initial deviation (Δq, Δq̇), unused by it."""
+        init_dev: tuple
 
-        def rollout(self, key, reward_fn, actor_apply=None, theta=None, sigma_fn=None,
-                    mode="stochastic", gamma=1.0, record=False, deviation=None):
+        def nominal(self):          # the σ = 0 evaluation of compare.vmapped_seeds
+            return self
+
+    class SyntheticEpisode:
+        """The rollout signature of ``enac_jax.biped.episode.Episode``; ψ, R from the key and θ
+        (no physics)."""
+        horizon = 1
+        params = SyntheticParams(init_dev=(jnp.zeros(12, jnp.float32), jnp.zeros(12, jnp.float32)))
+
+        def rollout(self, params, key, reward_fn, actor_apply=None, theta=None, sigma_fn=None,
+                    score_fn=None, mode="stochastic", gamma=1.0, record=False, explore=None):
             k1, k2 = jax.random.split(key)
             eps = jax.random.normal(k1, theta.shape, jnp.float32)
             x = 0.02 * jax.random.normal(k2, (2,), jnp.float32)
@@ -123,12 +133,12 @@ def child(args):
     import numpy as np
 
     from enac_jax import config
-    from enac_jax.run import trainer as train
+    from enac_jax.run.trainer import Trainer
     over = list(args.set) + [f"enac.batch_size={args.batch}", "enac.mode=batched"]
     cfg = config.load(args.config, over)
     ep = _synthetic_episode() if args.episode == "synthetic" else None
     t0 = time.perf_counter()
-    tr = train.Trainer(cfg, ep)
+    tr = Trainer(cfg, ep)
     t_init = time.perf_counter() - t0
     ts = tr.init_state()
     rows, times, t_compile = [], [], None
@@ -142,9 +152,10 @@ def child(args):
             t_compile = dt
         elif u >= 2 or args.updates < 2:
             times.append(dt)                     # update 1 not timed (see above)
-        rows.append({"A": np.asarray(ts.stats.A).tolist(), "b": np.asarray(ts.stats.b).tolist(),
-                     "w": np.asarray(ts.w_ref).tolist(), "theta": np.asarray(ts.theta).tolist(),
-                     "n": float(ts.stats.n), "ret": float(m["ret"])})
+        ls = ts.lstate                           # the ENAC learner's state
+        rows.append({"A": np.asarray(ls.stats.A).tolist(), "b": np.asarray(ls.stats.b).tolist(),
+                     "w": np.asarray(ls.w_ref).tolist(), "theta": np.asarray(ts.theta).tolist(),
+                     "n": float(ls.stats.n), "ret": float(m["ret"])})
     sweep = _sweep(tr, args) if args.seeds else None
     out = {"devices": jax.device_count(), "platform": jax.default_backend(), "sweep": sweep,
            "device": str(jax.devices()[0]), "K": tr.K, "batch": tr.batch, "init_s": t_init,
@@ -242,7 +253,7 @@ def print_estimate(args, t1, t_serial, K, src):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     p.add_argument("--devices", default="1,2,4")
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--updates", type=int, default=3)

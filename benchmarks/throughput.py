@@ -3,7 +3,7 @@
 
     python benchmarks/throughput.py [--batches 1,64,256] [--steps N] [--repeats 3]
         [--variants bare,full,ctc,dyn] [--mujoco-c] [--c-steps 2000] [--c-procs N]
-        [--c-form paper|projected] [--config FILE] [--set k=v ...] [--out FILE.json]
+        [--c-form paper|projected] [--config NAME|FILE] [--set k=v ...] [--out FILE.json]
 
 (``enac-jax bench ARGS`` runs this file with the same arguments.)
 
@@ -15,9 +15,10 @@ separately), one warm-up call, then ``--repeats`` timed calls with ``jax.block_u
 the rate is B × steps / median wall time. Variants:
 
 * ``bare``  ``mjx.step`` (× ``sim.substeps``) with zero ctrl from the reset state (batched copies).
-* ``full``  the training path, ``Episode.rollout(mode="stochastic")`` with the window cut to
-  ``steps``: per step ACTOR mean + SAM sample + vjp (∇θ log π) + CTC (P1 on the estimated model)
-  + MJX + sole forces + ZMP + reward + the ψ, R and episode statistics accumulators.
+* ``full``  the training path, ``Episode.rollout(params, key, mode="stochastic")`` of the episode
+  whose window is the reference's first ``steps`` samples (:func:`window`): per step ACTOR mean
+  + SAM sample + vjp (∇θ log π) + CTC (P1 on the estimated model) + MJX + sole forces + ZMP
+  + reward + the ψ, R and episode statistics accumulators.
 * ``ctc``   the same rollout with ``mode="ctc"`` (u = 0, no ACTOR, no SAM): the CTC's share.
 * ``full_projector``  ``full`` with ``controller.closed_form=false``: the stance rows through the
   general contact projector (42×42 projector, 36×36 solve) instead of the 6×6 closed form — the
@@ -42,8 +43,9 @@ A markdown table is printed last.
 from __future__ import annotations
 
 import argparse
-import copy
+import dataclasses
 import datetime
+import functools
 import json
 import os
 import platform
@@ -89,7 +91,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="processes of the all-cores MuJoCo C run (default: usable cores)")
     p.add_argument("--c-form", choices=("paper", "projected"), default="paper",
                    help="CTC form of the MuJoCo C baseline (paper: S(Ĥa*+ĥ−qfrc_constraint))")
-    p.add_argument("--config", default="quick")
+    p.add_argument("--config", default="quick",
+                   help="a packaged config's name (quick, gpu, ...) or a YAML file")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", default=None, help="JSON result file")
     a = p.parse_args(argv)           # argparse: one line and exit status 2 on a bad flag
@@ -107,14 +110,15 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 # --------------------------------------------------------------------------- setup
 def build(config: str = "quick", overrides=()):
-    """(cfg, Episode, Trainer) for the config; ConfigError on bad input."""
+    """(cfg, Episode, Trainer) for the config (a packaged config's name, or a YAML path: relative
+    to the working folder, else to the checkout); ConfigError on bad input."""
     from enac_jax.config import ConfigError, load, resolve_path
     from enac_jax.biped.episode import Episode
     from enac_jax.run.trainer import Trainer
-    path = Path(config)
-    if not path.exists() and (REPO / config).exists():
-        path = REPO / config
-    cfg = load(path, list(overrides))
+    src = config
+    if not Path(config).exists() and (REPO / config).is_file():
+        src = REPO / config
+    cfg = load(src, list(overrides))
     if not resolve_path(cfg.model.path).exists():
         raise ConfigError(f"model.path: {cfg.model.path}: model file not found")
     ep = Episode(cfg)
@@ -124,7 +128,7 @@ def build(config: str = "quick", overrides=()):
 def reset_state(ep):
     """The episode's reset state (reference first state + initial deviation), unbatched."""
     import jax
-    return jax.jit(ep.reset)(jax.random.PRNGKey(0))
+    return jax.jit(ep.reset)(ep.params, jax.random.PRNGKey(0))
 
 
 def broadcast(tree, B: int):
@@ -134,17 +138,36 @@ def broadcast(tree, B: int):
     return jax.tree_util.tree_map(lambda x: jnp.array(jnp.broadcast_to(x, (B,) + x.shape)), tree)
 
 
-def window(ep, steps: int):
-    """A shallow copy of the Episode whose window (horizon) is ``steps`` control steps.
-
-    ``Episode.rollout`` scans ``self.horizon`` steps and ``Episode.step`` clamps the reference
-    index to ``self.horizon - 1``; with steps <= the real horizon the reference is read unchanged.
-    """
+def check_steps(ep, steps: int) -> None:
+    """BenchError unless ``steps`` fits in the episode's window."""
     if steps > ep.horizon:
         raise BenchError(f"--steps: {steps} exceeds the episode horizon {ep.horizon}")
-    e = copy.copy(ep)
-    e.horizon = int(steps)
-    return e
+
+
+def cut_reference(ref, steps: int):
+    """The reference window's first ``steps`` samples (every per-sample table sliced)."""
+    import numpy as np
+    T = ref.horizon
+    cut = {f.name: getattr(ref, f.name)[:steps] for f in dataclasses.fields(ref)
+           if isinstance(getattr(ref, f.name), np.ndarray) and getattr(ref, f.name).shape[:1] == (T,)}
+    return dataclasses.replace(ref, **cut)
+
+
+@functools.lru_cache(maxsize=8)
+def window(ep, steps: int):
+    """The episode of the config whose window is the first ``steps`` control steps of ``ep``'s:
+    ``Episode(cfg, reference=<the reference cut to steps samples>)`` (``ep`` itself when
+    ``steps`` is its horizon). ``Episode.rollout`` scans ``horizon`` steps, and the horizon is
+    the reference's length, so a shorter timed call is a real Episode of a shorter reference:
+    the same model, controller and per-step program (the tables are indexed the same way), its
+    ``params`` the first ``steps`` rows of ``ep.params``'s tables. (A multi-step window cut
+    inside its first step has no stance change, so its program has no per-sample stance
+    lookup, as a one-step window.) Cached: ``full`` and ``ctc`` share one."""
+    check_steps(ep, steps)
+    if steps == ep.horizon:
+        return ep
+    from enac_jax.biped.episode import Episode
+    return Episode(ep.cfg, reference=cut_reference(ep.ref, int(steps)))
 
 
 # --------------------------------------------------------------------------- the timed functions
@@ -168,14 +191,18 @@ def make_bare(ep, steps: int):
 def make_rollout(ep, tr, steps: int, mode: str):
     """jit((theta, keys, deviation) -> (psi, R, stats, fell)): the training path's batched rollout
     over a window of ``steps`` control steps (vmap over envs of a scan over steps, as
-    Trainer.rollouts). See :func:`rollout_inputs` for why the deviation is an argument."""
+    Trainer.rollouts): each env runs the window's condition (``params``, closed over as in
+    ``Trainer.update``) at its own initial deviation. See :func:`rollout_inputs` for why the
+    deviation is an argument."""
     import jax
+    from enac_jax.learn.policy import sample_with_score
     e = window(ep, steps)
     gamma = tr.cfg.enac.gamma
 
     def run(theta, keys, dev):
-        fn = lambda k, dq, dv: e.rollout(k, tr.reward_fn, tr.apply, theta, tr.sigma_fn, mode=mode,
-                                         gamma=gamma, deviation=(dq, dv))[:4]
+        fn = lambda k, dq, dv: e.rollout(e.params.at_deviation((dq, dv)), k, tr.reward_fn,
+                                         tr.apply, theta, tr.sigma_fn, sample_with_score,
+                                         mode=mode, gamma=gamma)[:4]
         return jax.vmap(fn)(keys, *dev)
     return jax.jit(run)
 
@@ -191,7 +218,8 @@ def rollout_inputs(ep, tr, B: int, seed: int = 1):
     import jax
     import jax.numpy as jnp
     keys = jax.random.split(jax.random.PRNGKey(seed), B)
-    dev = jax.vmap(lambda k: ep.initial_deviation(jax.random.split(k)[0]))(keys)
+    # rollout(params, key) resets from the first half of split(key)
+    dev = jax.vmap(lambda k: ep.initial_deviation(ep.params, jax.random.split(k)[0]))(keys)
     dev = tuple(jnp.array(jnp.broadcast_to(x, (B,) + x.shape[-1:])) for x in dev)
     return tr.theta0, keys, dev
 
@@ -199,9 +227,11 @@ def rollout_inputs(ep, tr, B: int, seed: int = 1):
 def check_rollout_window(ep, tr, steps: int) -> None:
     """Trace (no compile) one recorded rollout and check it has ``steps`` steps."""
     import jax
+    from enac_jax.learn.policy import sample_with_score
     e = window(ep, steps)
-    out = jax.eval_shape(lambda k: e.rollout(k, tr.reward_fn, tr.apply, tr.theta0, tr.sigma_fn,
-                                             mode="stochastic", record=True),
+    out = jax.eval_shape(lambda k: e.rollout(e.params, k, tr.reward_fn, tr.apply, tr.theta0,
+                                             tr.sigma_fn, sample_with_score, mode="stochastic",
+                                             record=True),
                          jax.random.PRNGKey(0))
     n = out[4]["r"].shape[0]
     if n != steps:  # pragma: no cover - guards against Episode.rollout changing its window
@@ -369,12 +399,11 @@ def bench_jax(ep, tr, batches, steps: int, variants, repeats: int = 3, on_row=No
     if "ctc" in variants:
         fns["ctc"] = make_rollout(ep, tr, steps, "ctc")
     if "full_projector" in variants:
-        import dataclasses
         from enac_jax.biped.episode import Episode
         from enac_jax.run.trainer import Trainer
         c = ep.cfg
         c2 = dataclasses.replace(c, controller=dataclasses.replace(c.controller, closed_form=False))
-        ep2 = Episode(c2, reference=ep.ref)
+        ep2 = Episode(c2, reference=window(ep, steps).ref)    # already the cut window
         fns["full_projector"] = make_rollout(ep2, Trainer(c2, ep2), steps, "stochastic")
     if "dyn" in variants:
         fns["dyn_ours"] = make_dyn_ours(ep, steps)
@@ -414,7 +443,7 @@ def c_payload(ep, form: str = "paper", s0=None) -> dict:
     s0 = reset_state(ep) if s0 is None else s0
     sp, cfg = ep.spec, ep.cfg
     lim = np.where(np.isfinite(sp.torque_limit), sp.torque_limit, 1e9) * cfg.controller.torque_limit_scale
-    return dict(model=ep.mj_model, model_hat=ep.mj_model_hat,
+    return dict(model=ep.mj_model, model_hat=ep.estimated_mj_model(),
                 qpos0=np.asarray(s0.d.qpos, np.float64), qvel0=np.asarray(s0.d.qvel, np.float64),
                 q0=np.asarray(ep.ref.q0, np.float64), dq0=np.asarray(ep.ref.dq0, np.float64),
                 ddq0=np.asarray(ep.ref.ddq0, np.float64),
@@ -625,7 +654,7 @@ def _main(argv=None) -> int:
         except ConfigError as e:
             raise BenchError(str(e)) from None
         steps = a.steps or ep.horizon
-        window(ep, steps)  # validates --steps
+        check_steps(ep, steps)
     except BenchError as e:
         print(f"throughput.py: error: {e}", file=sys.stderr)
         return 2

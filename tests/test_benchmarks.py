@@ -134,6 +134,23 @@ def test_rollout_really_batched(setup, mode):
 
 
 @slow
+def test_window_is_the_cut_reference(setup):
+    """A short timed window is the config's Episode of the reference's first steps: its condition
+    is the first rows of every table of the full one (the rest of EnvParams unchanged), and the
+    full window is the episode itself."""
+    import jax
+    cfg, ep, tr, s0 = setup
+    e = tp.window(ep, 5)
+    assert e.horizon == 5 and tp.window(ep, 5) is e and tp.window(ep, ep.horizon) is ep
+    assert (e.stance, e.dynamic_stance) == (ep.stance, ep.dynamic_stance)
+    for a, b in zip(jax.tree_util.tree_leaves(e.params), jax.tree_util.tree_leaves(ep.params)):
+        b = np.asarray(b)
+        np.testing.assert_array_equal(np.asarray(a), b if b.shape == np.shape(a) else b[:5])
+    with pytest.raises(tp.BenchError):
+        tp.window(ep, ep.horizon + 1)
+
+
+@slow
 def test_dyn_ours_runs(setup):
     cfg, ep, tr, s0 = setup
     q, v = tp.dyn_inputs(ep, s0, 2)
@@ -153,11 +170,12 @@ def test_mujoco_c_controller_matches_jax(setup):
     p = tp.c_payload(ep, "paper", s0)
     gains = ctl.Gains(kp=jnp.asarray(ep.gains.kp, jnp.float32), kv=jnp.asarray(ep.gains.kv, jnp.float32))
     stance = (jnp.arange(2) == ep.stance).astype(jnp.float32)
+    mx_hat = ep.params.hat.apply(ep.mx)             # the estimated model
     r = ep.ref
 
     def jax_tau(d, form):
         d = mjx.fwd_velocity(ep.mx, mjx.fwd_position(ep.mx, d))
-        return ctl.computed_torque(ep.spec, gains, ep.mx, ep.mx_hat, d, jnp.asarray(r.q0[0], jnp.float32),
+        return ctl.computed_torque(ep.spec, gains, ep.mx, mx_hat, d, jnp.asarray(r.q0[0], jnp.float32),
                                    jnp.asarray(r.dq0[0], jnp.float32), jnp.asarray(r.ddq0[0], jnp.float32),
                                    stance, form=form, contact_eps=cfg.controller.contact_eps)
 

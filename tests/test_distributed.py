@@ -10,8 +10,8 @@ batch in the same jit).  The MJX episode itself costs ~60–100 s of compile per
 2-core CPU; its 1-vs-4-device check runs with ``ENAC_DIST_MJX_TEST=1``.
 
 Also here: seeds as a mesh axis (``compare.vmapped_seeds`` on the 2-D mesh ("seeds", "batch")
-against the seed-by-seed run) and the whole ``train.train`` in two jax.distributed processes
-against one process (run folder written by process 0 only, checkpoints once, same θ).
+against the seed-by-seed run) and the whole ``enac_jax.run.loop.train`` in two jax.distributed
+processes against one process (run folder written by process 0 only, checkpoints once, same θ).
 """
 import json
 import os
@@ -32,24 +32,42 @@ OVR = ["enac.batch_size=8", "enac.eps_kl=0.5", "enac.post_step_decay=0.5"]
 def _fake_episode_cls():
     import jax
     import jax.numpy as jnp
+    from flax import struct
 
     from enac_jax.biped.episode import EpisodeStats
 
-    class FakeEpisode:
-        """Stand-in for env.Episode with the same ``rollout`` signature and outputs."""
-        horizon = 7
-        _fixed_dev = (np.zeros(12, np.float32), np.zeros(12, np.float32))
+    @struct.dataclass
+    class FakeParams:
+        """The stand-in's condition (a pytree like ``EnvParams``): the initial deviation
+        ``init_dev`` = (Δq, Δq̇) of the 12 leg joints, with EnvParams' ``at_deviation`` and
+        ``nominal``."""
+        init_dev: tuple
+        init_random: object
 
-        def rollout(self, key, reward_fn, actor_apply=None, theta=None, sigma_fn=None,
-                    mode="stochastic", gamma=1.0, record=False, deviation=None):
+        def at_deviation(self, deviation):
+            dq, dv = deviation
+            return self.replace(init_dev=(jnp.asarray(dq, jnp.float32), jnp.asarray(dv, jnp.float32)),
+                                init_random=np.zeros((), bool))
+
+        def nominal(self):
+            return self.replace(init_random=np.zeros((), bool))
+
+    class FakeEpisode:
+        """Stand-in for ``enac_jax.biped.episode.Episode`` with the same ``rollout`` signature
+        (the condition ``params`` first) and outputs."""
+        horizon = 7
+        params = FakeParams(init_dev=(np.zeros(12, np.float32), np.zeros(12, np.float32)),
+                            init_random=np.zeros((), bool))
+
+        def rollout(self, params, key, reward_fn, actor_apply=None, theta=None, sigma_fn=None,
+                    score_fn=None, mode="stochastic", gamma=1.0, record=False, explore=None):
             K = theta.shape[0]
             k1, k2, k3 = jax.random.split(key, 3)
             eps = jax.random.normal(k1, (K,), jnp.float32)
             x = 0.02 * jax.random.normal(k2, (2,), jnp.float32)
-            if deviation is not None:
-                x = x + 0.001 * jnp.sum(deviation[0])
+            x = x + 0.001 * jnp.sum(params.init_dev[0])     # the condition reaches the rollout
             u = actor_apply(theta, x)
-            # a vjp in θ through jnp.where, like env.rollout's ∇θ log π (with θ closed over
+            # a vjp in θ through jnp.where, like Episode.rollout's ∇θ log π (with θ closed over
             # instead of passed to shard_map this raised "Context mesh ... should match")
             (g,) = jax.vjp(lambda th: 2.0 * jnp.tanh(th), theta)[1](eps)
             g = jnp.where(eps[1] > -5.0, g, 0.0)
@@ -78,9 +96,9 @@ def _fake_episode_cls():
 
 def _trainer(overrides):
     from enac_jax import config
-    from enac_jax.run import trainer as train
+    from enac_jax.run.trainer import Trainer
     cfg = config.load("quick", overrides)
-    return train.Trainer(cfg, _fake_episode_cls()())
+    return Trainer(cfg, _fake_episode_cls()())
 
 
 def _run_updates(tr, n_updates=3, with_rollouts=True):
@@ -100,9 +118,10 @@ def _run_updates(tr, n_updates=3, with_rollouts=True):
             psi, R = roll(ts.theta, ts.key)    # the rollouts of this update (same key split)
             out.update({f"psi{u}": g(psi), f"R{u}": g(R)})
         ts, m = tr.update(ts)
+        ls = ts.lstate                          # the ENAC learner's state
         out.update({f"theta{u}": g(ts.theta),
-                    f"A{u}": g(ts.stats.A), f"b{u}": g(ts.stats.b), f"n{u}": g(ts.stats.n),
-                    f"w{u}": g(ts.w_ref), f"ret{u}": g(m["ret"]), f"fell{u}": g(m["fell"]),
+                    f"A{u}": g(ls.stats.A), f"b{u}": g(ls.stats.b), f"n{u}": g(ls.stats.n),
+                    f"w{u}": g(ls.w_ref), f"ret{u}": g(m["ret"]), f"fell{u}": g(m["fell"]),
                     f"stepped{u}": g(m["stepped"])})
     if with_rollouts:
         out["psi_spec"] = str(psi.sharding.spec)
@@ -210,7 +229,7 @@ def _sweep(tr):
         for u in range(2):
             ts, m = update(ts)
             res.update({f"{name}_theta{u}": np.asarray(ts.theta),
-                        f"{name}_A{u}": np.asarray(ts.stats.A),
+                        f"{name}_A{u}": np.asarray(ts.lstate.stats.A),
                         f"{name}_ret{u}": np.asarray(m["ret"]),
                         f"{name}_key{u}": np.asarray(ts.key)})
         leaves = jax.tree_util.tree_leaves(ts)       # the updated state keeps the sweep sharding
@@ -225,12 +244,12 @@ def _sweep(tr):
                 for u in range(2):
                     s, mi = tr.update(s)
                     res[f"{name}_ref_theta{u}_{i}"] = np.asarray(s.theta)
-                    res[f"{name}_ref_A{u}_{i}"] = np.asarray(s.stats.A)
+                    res[f"{name}_ref_A{u}_{i}"] = np.asarray(s.lstate.stats.A)
                     res[f"{name}_ref_ret{u}_{i}"] = np.asarray(mi["ret"])
                     res[f"{name}_ref_key{u}_{i}"] = np.asarray(s.key)
                 if name == "s2":
                     est, _, _ = tr.evaluate(s.theta, jax.random.PRNGKey(0), mode="mean",
-                                            record=False, n=1, deviation=tr.ep._fixed_dev)
+                                            record=False, n=1, params=tr.ep.params.nominal())
                     res[f"{name}_ref_eval_ret_{i}"] = np.asarray(est.ret)
     return res
 
@@ -252,8 +271,9 @@ def worker_devices(out_path):
     res.update(synA=np.asarray(A), synb=np.asarray(b), synn=np.asarray(n), synR=np.asarray(sR),
                syn_all_reduce=ar)
     # an evaluation batch that does not divide (n = 3; the traces use n = 1) is padded
+    dev = (np.ones(12, np.float32), np.zeros(12, np.float32))
     st, fell, traj = tr.evaluate(ts.theta, jax.random.PRNGKey(3), mode="mean", record=True, n=3,
-                                 deviation=(np.ones(12, np.float32), np.zeros(12, np.float32)))
+                                 params=tr.ep.params.at_deviation(dev))
     res.update(ev_ret=np.asarray(st.ret), ev_dzmp=np.asarray(traj["dzmp"]))
     # sequential mode (one rollout per update) runs on any device count
     trs = _trainer(["enac.mode=sequential", "enac.batch_size=1"])
@@ -293,16 +313,25 @@ def worker_multiprocess(out_path):
     tr = _trainer(OVR)
     _, r = _run_updates(tr)
     res.update(r)
-    # compare's vmapped study driver over both processes: 4 seeds on the (4 × 1) sweep mesh, each
-    # process holds 2 seeds' rows of every metric, gathered by distributed.to_host
-    import dataclasses
-
+    # compare's vmapped sweep over both processes, read as its study driver reads it: 4 seeds on
+    # the (4 × 1) sweep mesh, each process holds 2 seeds' rows of every metric, gathered by
+    # distributed.to_host; the σ = 0 evaluation before the first and after the last of 2 updates
+    from enac_jax.biped.episode import summarize
     from enac_jax.studies import compare
-    c2 = dataclasses.replace(tr.cfg, train=dataclasses.replace(tr.cfg.train, updates=2))
-    curves = compare._run_vmapped(tr, "enac", "fuzzy", SWEEP_SEEDS["s4"], c2, eval_every=2)
-    res.update(cmp_ret=np.array([c["return"] for c in curves]),
-               cmp_eval=np.array([c["eval_zmp_rms_mm"] for c in curves]),
-               cmp_seeds=np.array([c["seed"] for c in curves]))
+    seeds = SWEEP_SEEDS["s4"]
+    update, evaluate, sts = compare.vmapped_seeds(tr, seeds)
+
+    def eval_rms():
+        st, fell = distributed.to_host(evaluate(sts.theta, sts.hp))
+        return [summarize(jax.tree_util.tree_map(lambda x: x[i], st), fell[i],
+                          tr.ep.horizon)["zmp_rms_mm"] for i in range(len(seeds))]
+
+    evals, rets = [eval_rms()], []
+    for _ in range(2):
+        sts, m = update(sts)
+        rets.append(np.asarray(distributed.to_host(m)["ret"]))
+    evals.append(eval_rms())
+    res.update(cmp_ret=np.stack(rets, axis=1), cmp_eval=np.array(evals).T)
     np.savez(out_path, **{k: np.asarray(v) for k, v in res.items()})
     jax.distributed.shutdown()
 
@@ -347,7 +376,8 @@ def _watch_writes(root):
 
 def _train_episode_cls():
     """The stand-in episode with what train() needs besides the rollout: ``ref.dt``, the nominal
-    initial deviation and the recorded traces of the σ = 0 evaluation (traces_*.npz, figures)."""
+    condition (``params.nominal()``) and the recorded traces of the σ = 0 evaluation
+    (traces_*.npz, figures)."""
     import types
 
     import jax.numpy as jnp
@@ -356,13 +386,11 @@ def _train_episode_cls():
     class TrainFakeEpisode(base):
         ref = types.SimpleNamespace(dt=0.004)
 
-        def __init__(self, cfg=None):
-            pass
-
-        def rollout(self, key, reward_fn, actor_apply=None, theta=None, sigma_fn=None,
-                    mode="stochastic", gamma=1.0, record=False, deviation=None):
-            psi, R, st, fell, traj = super().rollout(key, reward_fn, actor_apply, theta, sigma_fn,
-                                                     mode, gamma, record, deviation)
+        def rollout(self, params, key, reward_fn, actor_apply=None, theta=None, sigma_fn=None,
+                    score_fn=None, mode="stochastic", gamma=1.0, record=False, explore=None):
+            psi, R, st, fell, traj = super().rollout(params, key, reward_fn, actor_apply, theta,
+                                                     sigma_fn, score_fn, mode, gamma, record,
+                                                     explore)
             if record:
                 H = self.horizon
                 u = actor_apply(theta, traj["dzmp"][0])
@@ -376,18 +404,21 @@ def _train_episode_cls():
 
 
 def worker_train(out_path):
-    """``train.train(cfg, $ENAC_DIST_RUN)`` as the CLI calls it (nothing initialised before; with
+    """``loop.train(cfg, $ENAC_DIST_RUN)`` as the CLI calls it (nothing initialised before; with
     JAX_COORDINATOR_ADDRESS set it is one of the jax.distributed processes).  train() has no
-    argument for the episode: the physics is replaced by the stand-in through the ``Episode``
-    name that ``Trainer(cfg)`` calls (this process only).  Writes under the run folder are logged."""
+    argument for the episode: the physics is replaced by the stand-in through the ``Trainer``
+    name that train() calls, a factory ``Trainer(cfg, <stand-in>)`` (this process only).  Writes
+    under the run folder are logged."""
     run = Path(os.environ["ENAC_DIST_RUN"])
     writes = _watch_writes(run)
     from enac_jax import config
-    from enac_jax.run import trainer as train
+    from enac_jax.run import loop
+    from enac_jax.run.trainer import Trainer
     if os.environ.get("ENAC_DIST_TRAIN_EPISODE", "fake") == "fake":    # "mjx": the real one
-        train.Episode = _train_episode_cls()
+        fake = _train_episode_cls()()
+        loop.Trainer = lambda cfg: Trainer(cfg, fake)
     cfg = config.load("quick", TRAIN_OVR)
-    train.train(cfg, run, progress=False)
+    loop.train(cfg, run, progress=False)
     import jax
     res = {"process": jax.process_index(), "count": jax.process_count(),
            "ndev": jax.device_count(), "writes": writes}
@@ -409,7 +440,9 @@ def _spawn(worker, out, env):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def _wait(p, timeout=240):
+def _wait(p, timeout=600):
+    # generous: the workers compile at once on 2 CPU cores that other jobs share (the 1-device
+    # worker of ``runs`` alone takes ~80 s of CPU)
     try:
         log, _ = p.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -520,11 +553,12 @@ def test_seeds_mesh_axis_sweep_equals_seed_by_seed(runs):
 
 
 def test_compare_sweep_driver_across_two_processes(runs):
-    """compare._run_vmapped in two jax.distributed processes (4 seeds over 2 × 2 devices, the
-    metrics of seeds 0-1 on process 0 and 2-3 on process 1): both processes get every seed's
-    curve, and the returns equal the 4-device one-process sweep's."""
+    """compare.vmapped_seeds's update and σ = 0 evaluation in two jax.distributed processes, their
+    metrics read through distributed.to_host as compare's vmapped study driver reads them (4
+    seeds over 2 × 2 devices, the metrics of seeds 0-1 on process 0 and 2-3 on process 1): both
+    processes get every seed's curve, and the returns equal the 4-device one-process sweep's."""
     p0, p1, r4 = runs["p0"], runs["p1"], runs["d4"]
-    assert list(p0["cmp_seeds"]) == SWEEP_SEEDS["s4"] == list(p1["cmp_seeds"])
+    assert p0["cmp_ret"].shape == (len(SWEEP_SEEDS["s4"]), 2)
     np.testing.assert_array_equal(p0["cmp_ret"], p1["cmp_ret"])
     np.testing.assert_array_equal(p0["cmp_eval"], p1["cmp_eval"])
     assert p0["cmp_eval"].shape == (4, 2) and np.all(np.isfinite(p0["cmp_eval"]))
@@ -591,7 +625,7 @@ def _layout(files):
     return sorted({re.sub(r"/[0-9a-f]{32}$", "/<hash>", f) for f in files})
 
 
-def _train_three(d, episode="fake", timeout=240):
+def _train_three(d, episode="fake", timeout=600):
     """train() of one tiny config (batch 8, 2 updates, a checkpoint after each) three times at
     once: two jax.distributed processes of 2 CPU devices each into one run folder, and one process
     of 1 device into another."""
@@ -624,7 +658,8 @@ def _check_train_runs(train_runs, episode=None, rtol=2e-5, atol=1e-5):
     """The 2-process run folder against the 1-process one (see the tests below); ``episode``
     None: the stand-in one.  Returns (restored 2-process state, trainer, restored template)."""
     from enac_jax import config
-    from enac_jax.run import trainer as train
+    from enac_jax.run.checkpoint import restore_state
+    from enac_jax.run.trainer import Trainer
     res, logs, run2, run1 = train_runs
     p0, p1 = res["p0"], res["p1"]
     assert (p0["process"], p1["process"], p0["count"], p0["ndev"]) == (0, 1, 2, 4)
@@ -662,13 +697,13 @@ def _check_train_runs(train_runs, episode=None, rtol=2e-5, atol=1e-5):
     assert ck2 == ["1", "1.sha256", "2", "2.sha256"], ck2
     assert not [f for f in files2 if "process_1" in f or f.endswith(".tmp")]
     cfg = config.load("quick", TRAIN_OVR)
-    tr = train.Trainer(cfg, _train_episode_cls()() if episode is None else episode)
+    tr = Trainer(cfg, _train_episode_cls()() if episode is None else episode)
     tmpl = tr.init_state()
-    ts2, step2 = train.restore_state(run2, tmpl)         # checksum-verified
-    ts1, step1 = train.restore_state(run1, tmpl)
+    ts2, step2 = restore_state(run2, tmpl)               # checksum-verified
+    ts1, step1 = restore_state(run1, tmpl)
     assert step2 == step1 == 2 and int(ts2.update) == 2
     _close(np.asarray(ts2.theta), np.asarray(ts1.theta), rtol=rtol, atol=atol)
-    _close(np.asarray(ts2.stats.A), np.asarray(ts1.stats.A), rtol=rtol, atol=atol)
+    _close(np.asarray(ts2.lstate.stats.A), np.asarray(ts1.lstate.stats.A), rtol=rtol, atol=atol)
     np.testing.assert_array_equal(np.asarray(ts2.key), np.asarray(ts1.key))
     assert float(np.max(np.abs(np.asarray(ts2.theta) - np.asarray(tr.theta0)))) > 1e-3
     return ts2, tr, tmpl
@@ -690,10 +725,9 @@ def test_train_in_two_jax_distributed_processes_mjx(tmp_path):
     """The same with the MJX episode (opt-in: ENAC_DIST_MJX_TEST=1; each of the three processes
     compiles the MJX update and the σ = 0 trace program).
 
-    Fails today in process 1, in ``Episode(cfg)``: ``mjx.put_model`` / ``mjx.make_data`` (env.py,
-    robot.py) default to ``jax.devices()[0]``, which in a jax.distributed run is process 0's
-    device ("Number of addressable output shards must match ...: 0 vs. 1"); process 0 then times
-    out in the first collective.  Passing ``device=jax.local_devices()[0]`` there fixes it."""
+    Each process puts its MJX model and data on its own first device
+    (``distributed.model_device()``): MJX's default, ``jax.devices()[0]``, belongs to process 0
+    in a jax.distributed run, and process 1 cannot address it."""
     if os.environ.get("ENAC_DIST_MJX_TEST") != "1":
         pytest.skip("3 processes × 2 MJX compiles on CPU; set ENAC_DIST_MJX_TEST=1")
     import time
@@ -718,9 +752,9 @@ def worker_mjx(out_path):
     import jax
 
     from enac_jax import config
-    from enac_jax.run import trainer as train
+    from enac_jax.run.trainer import Trainer
     cfg = config.load("quick", ["enac.batch_size=4"])
-    tr = train.Trainer(cfg)
+    tr = Trainer(cfg)
     t0 = time.time()
     f = jax.jit(lambda th, k: tr.rollouts(th, k, 4)[:4])
     psi, R, st, fell = f(tr.theta0, jax.random.PRNGKey(11))
