@@ -1,4 +1,4 @@
-"""enac-jax command line: train | eval | plot | gait | bench | compare | generalise.
+"""enac-jax command line: train | eval | plot | gait | bench | compare | generalise | render | report.
 
 Bad input (config key, type, range, missing file, model without sole points, output folder not
 ours) is one line on stderr and exit status 2, with nothing written.
@@ -68,6 +68,29 @@ def _parser():
                     help="condition settings of generalise.Settings, e.g. push_force=20,0 "
                          "push_start=0.15 push_duration=0.1 step_length=0.3 speed=0.5 n_walk=10 "
                          "init_seed=1001 model_seed_offset=17")
+    rd = sub.add_parser("render", help="a video (MP4 or GIF) of one episode, rendered by MuJoCo")
+    rd.add_argument("--run", default=None, metavar="DIR", help="a run folder (its trained θ)")
+    rd.add_argument("--config", default=None, help=CFG_HELP + " (learned: the untrained θ0)")
+    rd.add_argument("--controller", default="both", help="ctc | learned | both (default: both, "
+                    "side by side on the same condition)")
+    rd.add_argument("--seed", default=None, help="a held-out initial deviation drawn from this "
+                    "seed (default: the config's own)")
+    rd.add_argument("--steps", default=None, help="a window of N consecutive steps "
+                    "(gait.window_steps=N, gait.n_steps long enough)")
+    rd.add_argument("--size", default="640x480", help="one view WxH, even (default 640x480; "
+                    "both: two views side by side)")
+    rd.add_argument("--fps", default="30", help="video frames per second (default 30)")
+    rd.add_argument("--speed", default="0.25", help="sim seconds per video second (default "
+                    "0.25: a quarter of real time; 1: real time)")
+    rd.add_argument("--frames", default=None, help="only the first N frames")
+    rd.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="config overrides (with --run: the run's θ on that condition)")
+    rd.add_argument("--out", default=None, help="FILE.mp4 (H.264) or FILE.gif")
+    rd.add_argument("--no-progress", action="store_true")
+    rp = sub.add_parser("report", help="one self-contained HTML page of a run")
+    rp.add_argument("--run", default=None, metavar="DIR")
+    rp.add_argument("--out", default=None, help="FILE.html")
+    rp.add_argument("--video", default=None, help="an MP4 or GIF to embed (enac-jax render)")
     return p
 
 
@@ -84,6 +107,9 @@ def main(argv=None) -> int:
         if script is None:             # a non-editable install has no benchmarks/
             return _fail("bench: benchmarks/throughput.py is not installed with the package; "
                          "run it from a source checkout (pip install -e .)")
+    if argv[:1] == ["render"]:
+        from .report.video import select_gl
+        select_gl()                    # MUJOCO_GL, before anything imports mujoco
     from .runtime import configure
     configure()                        # compile cache and GPU compile flags, before JAX starts
     # mujoco.mjx prints "Failed to import warp" on STDOUT when MuJoCo Warp is absent; keep
@@ -188,6 +214,12 @@ def _dispatch(args) -> int:
     if args.cmd == "generalise":
         from .studies.generalise import main as generalise_main
         return generalise_main(args)
+    if args.cmd == "render":
+        from .report.video import main as render_main
+        return render_main(args)
+    if args.cmd == "report":
+        from .report.page import main as report_main
+        return report_main(args)
     return 2
 
 

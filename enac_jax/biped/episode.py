@@ -355,6 +355,11 @@ class Episode:
             verr_leg=p.dq0[kk][self.leg_v] - v[self.leg_v],
             tau_comp=tau[jnp.asarray(sp.comp_index)], live=live, phase=p.phase[k],
             F=F, base_err=ctl.position_error(sp, q, p.q0[kk])[:6],
+            # for replay and the video's markers: the state after the step (frozen after a
+            # fall), the sensing points the forces F were measured at (world, (2, 4, 3)) and
+            # the reference ZMP dzmp is measured against (CoP of F0 on those points, world xy)
+            qpos=q, sole_pts=zmp.sole_points_world(sp, d),
+            zmp_ref=zmp.center_of_pressure(p.F0[k], pts)[0],
         )
         ns = EnvState(d=new_d, k=s.k + 1,
                       F=jnp.where(live, F, s.F), dzmp=jnp.where(live, dz, s.dzmp),
