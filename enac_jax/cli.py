@@ -129,7 +129,11 @@ def main(argv=None) -> int:
         return _dispatch(args)
     except (ConfigError, RobotError) as e:
         return _fail(str(e))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
+        from .run.loop import Terminated
+        if isinstance(e, Terminated):          # SIGTERM (a scheduler's stop): 128 + 15
+            print("enac-jax: terminated", file=sys.stderr)
+            return 143
         print("enac-jax: interrupted", file=sys.stderr)
         return 130
 

@@ -11,7 +11,7 @@ program is a persistent-cache hit (tests/conftest.py's cache is handed to the su
   (:class:`_Orchestra`) while the in-process tests compute:
   ``b`` is SIGKILLed at a random moment after its first checkpoint appears (half of the seeds:
   during the next checkpoint save), then ``--resume``d; ``c`` runs with
-  ``train.checkpoint_every=10`` (no checkpoint yet) and gets SIGINT right after its first metrics
+  ``train.checkpoint_every=10`` (no checkpoint yet) and gets SIGTERM right after its first metrics
   row: the handler must write the checkpoint and exit with 130; then ``--resume --force`` with a
   changed key that does not touch training (``compare.seeds``).
 
@@ -115,12 +115,17 @@ while True:
         sys.exit(1)                      # the run ended before its first row
     try:
         if os.path.getsize(path) > 0:
-            os.kill(pid, signal.SIGINT)
+            os.kill(pid, signal.SIGTERM)       # a scheduler's stop (Slurm, Kubernetes)
             sys.exit(0)
     except OSError:
         pass
     time.sleep(0.005)
 """
+
+
+def _default_signals():
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 class _Proc:
@@ -132,7 +137,7 @@ class _Proc:
         # KeyboardInterrupt handler, so the SIGINT test would measure the shell, not the code
         self.p = subprocess.Popen([sys.executable, "-m", "enac_jax.cli", *args], cwd=ROOT,
                                   env=_subprocess_env(), stdout=self._fh, stderr=subprocess.STDOUT,
-                                  preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                                  preexec_fn=_default_signals)
         self.t0, self.t1 = time.time(), None
 
     def done(self):
@@ -182,7 +187,7 @@ class _Orchestra(threading.Thread):
         P = self.procs
         self._start("b", TRAIN + ["--out", str(self.b)])
         self._start("c", TRAIN + ["--out", str(self.c), "--set", "train.checkpoint_every=10"])
-        # the SIGINT comes from a watcher PROCESS: this thread shares the GIL with the in-process
+        # the SIGTERM comes from a watcher PROCESS: this thread shares the GIL with the in-process
         # tests, whose tracing and lowering can hold it for seconds (c then finished unsignalled)
         watcher = subprocess.Popen([sys.executable, "-c", _WATCH, str(self.c / "metrics.jsonl"),
                                     str(P["c"].p.pid)])
@@ -245,7 +250,7 @@ def orchestra(tmp_path_factory):
 @pytest.fixture(scope="module")
 def overlap(request):
     """Start the background CLI runs now (so they overlap this in-process test) when a test of
-    this session will need them."""
+    this pytest run will need them."""
     if any("orchestra" in getattr(it, "fixturenames", ()) for it in request.session.items):
         request.getfixturevalue("orchestra")
 
@@ -665,19 +670,22 @@ def test_sigkill_at_random_point_then_resume_equals_uninterrupted(runs, run_a):
     assert _steps(runs.b) == [1, 2, 3] and (runs.b / "traces_last.npz").exists(), msg
 
 
-def test_sigint_saves_checkpoint_exits_130_and_resumes(runs, run_a, trainer1):
+def test_sigterm_saves_checkpoint_exits_143_and_resumes(runs, run_a, trainer1):
+    """A real SIGTERM to a real CLI training process (after its first metrics row) is handled like
+    SIGINT: the last finished update is checkpointed, exit status 143, and --resume ends where the
+    uninterrupted run ends."""
     P, info = runs.procs, runs.info
     msg = f"{info}\n{P['c'].describe()}\n{P['c_resume'].describe()}"
-    assert P["c"].rc == 130, msg
+    assert P["c"].rc == 143, msg
     assert "Traceback" not in P["c"].text(), msg
     # checkpoint_every=10: the only checkpoint when it stopped is the one the handler wrote,
     # at the last update whose row is in metrics.jsonl
     k = len(info["c_rows_at_exit"])
-    # (a SIGINT in the microseconds between row k's write and the state advance saves the state of
+    # (a signal in the microseconds between row k's write and the state advance saves the state of
     # update k - 1 instead; row k is then recomputed on resume: nothing lost either way)
     assert k >= 1 and info["c_steps_at_exit"] in ([k], [k - 1] if k > 1 else []), msg
     done = info["c_steps_at_exit"][0] if info["c_steps_at_exit"] else 0
-    assert f"interrupted: checkpoint at update {done}; continue with --resume" in P["c"].text(), msg
+    assert f"terminated: checkpoint at update {done}; continue with --resume" in P["c"].text(), msg
     assert P["c_resume"].rc == 0, msg
     assert _rows(runs.c) == _rows(run_a), msg
     tc, step = checkpoint.restore_state(runs.c, trainer1.init_state())

@@ -12,11 +12,14 @@ Run folder::
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
 import shutil
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -27,9 +30,31 @@ import numpy as np
 from .. import distributed
 from ..config import Config, ConfigError, diff, dump, load
 from . import checkpoint
+from .files import LOCK, append_row, read_metrics, run_lock
 from .trainer import Trainer
 
 MARKER = "enac_run.json"
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (schedulers stop jobs with it) during training: handled like SIGINT -- the last
+    finished update is checkpointed and the run is resumable; the CLI exits with 143."""
+
+
+@contextlib.contextmanager
+def sigterm_as_terminated():
+    """SIGTERM raises :class:`Terminated` in the main thread while training (elsewhere: as is)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise Terminated()
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def check_out_dir(out: Path, overwrite: bool) -> None:
@@ -37,7 +62,7 @@ def check_out_dir(out: Path, overwrite: bool) -> None:
     if out.exists():
         if not out.is_dir():
             raise ConfigError(f"{out}: output path exists and is not a folder")
-        contents = list(out.iterdir())
+        contents = [p for p in out.iterdir() if p.name != LOCK]
         if contents and not (out / MARKER).exists():
             raise ConfigError(f"{out}: output folder exists and is not an enac-jax run")
         if contents and not overwrite:
@@ -92,11 +117,26 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
     if resume:
         if not (out / MARKER).exists():
             raise ConfigError(f"{out}: not an enac-jax run folder (nothing to resume)")
+        if main and not os.access(out, os.W_OK):
+            raise ConfigError(f"{out}: run folder is not writable (nothing to resume into)")
     else:
         check_out_dir(out, overwrite)
-        if out.exists() and overwrite:
+    created = not out.exists()
+    try:
+        with run_lock(out, enabled=main), sigterm_as_terminated():
+            if not resume and overwrite:
+                for p in out.iterdir():          # the folder's own lock stays: it is held
+                    if p.name != LOCK:
+                        shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+            return _train(cfg, out, tr=Trainer(cfg), main=main, resume=resume,
+                          init_from=init_from, progress=progress, stop_after=stop_after)
+    except ConfigError:   # refused before writing (e.g. a bad --init-from): leave nothing behind
+        if created and main and out.is_dir() and [p.name for p in out.iterdir()] == [LOCK]:
             shutil.rmtree(out)
-    tr = Trainer(cfg)
+        raise
+
+
+def _train(cfg, out, tr, main, resume, init_from, progress, stop_after):
     ts = tr.init_state()
     if init_from is not None:
         src = Path(init_from)
@@ -116,9 +156,7 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
         got, step = checkpoint.restore_state(out, ts)
         if got is not None:
             ts, start = jax.tree_util.tree_map(jnp.asarray, got), step
-        rows = [json.loads(l) for l in metrics_path.read_text().splitlines() if l.strip()] \
-            if metrics_path.exists() else []
-        rows = [r for r in rows if r["update"] < start]
+        rows = [r for r in read_metrics(metrics_path) if r["update"] < start]
         if main:
             metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
         # step folders newer than the restored step are unreadable (restore_state fell back past
@@ -164,8 +202,7 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
                 m["update"] = u
                 m["episodes"] = (u + 1) * tr.batch
                 m["wall_s"] = time.time() - t0
-                fh.write(json.dumps(m) + "\n")
-                fh.flush()
+                append_row(fh, m)
                 # only now, with row u on disk: a SIGINT before this line saves update u's input
                 # state (row u is dropped and recomputed on resume), never a state without its row
                 ts = new_ts
@@ -179,12 +216,13 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
                     checkpoint.save(mgr, ts, u + 1)
                 if stop_after is not None and u + 1 >= stop_after:
                     break
-    except KeyboardInterrupt:  # SIGINT: keep what is done, resumable with --resume
+    except KeyboardInterrupt as e:  # SIGINT / SIGTERM: keep what is done, resumable
         done = int(ts.update)
         if done > 0 and done not in mgr.all_steps():
             checkpoint.save(mgr, ts, done)
         if main:
-            print(f"interrupted: checkpoint at update {done}; continue with --resume {out}",
+            what = "terminated" if isinstance(e, Terminated) else "interrupted"
+            print(f"{what}: checkpoint at update {done}; continue with --resume {out}",
                   file=sys.stderr)
         raise
     if bar is not None:
@@ -250,4 +288,6 @@ def resume_config_check(run: Path, cfg: Config, force: bool) -> Config:
     return cfg
 
 
-__all__ = ["train", "load_run", "resume_config_check", "check_out_dir", "host_metrics", "MARKER"]
+__all__ = ["train", "load_run", "resume_config_check", "check_out_dir", "host_metrics",
+           "append_row", "read_metrics", "run_lock", "sigterm_as_terminated", "Terminated", "MARKER",
+           "LOCK"]
