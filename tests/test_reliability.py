@@ -451,16 +451,49 @@ def test_mjcf_without_sole_points_exit_2_nothing_written(overlap, tmp_path, caps
     assert not out.exists()
 
 
+_UNPRIVILEGED_CLI = """
+import contextlib, io, json, sys
+from enac_jax import cli
+res = []
+for out in sys.argv[2:]:
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        rc = cli.main(json.loads(sys.argv[1]) + ["--out", out])
+    res.append([rc, err.getvalue()])
+print("RESULT " + json.dumps(res))
+"""
+
+
 def test_output_folder_not_writable_chmod(overlap, tmp_path, capsys):
+    """A real read-only folder (mode 0o500). Root ignores permission bits, so where the suite runs
+    as root (CI) the CLI runs in a child without capabilities (setpriv: root without
+    CAP_DAC_OVERRIDE obeys the bits like any user); otherwise in-process."""
+    import shutil as _sh
     ro = tmp_path / "ro"
     ro.mkdir()
     ro.chmod(0o500)
+    cases = ((ro / "run", "parent not writable"), (ro, "not writable"))
     try:
         if os.access(ro, os.W_OK):
-            pytest.skip("running as root: a 0o500 folder is still writable (see the simulated test)")
-        for out, what in ((ro / "run", "parent not writable"), (ro, "not writable")):
-            rc = cli.main(TRAIN[:1] + ["--out", str(out)] + TRAIN[1:])
-            line = _one_line(capsys.readouterr().err)
+            if _sh.which("setpriv") is None:
+                pytest.skip("running as root without setpriv: a 0o500 folder stays writable "
+                            "(the simulated test below covers the check)")
+            args = TRAIN[:1] + TRAIN[1:]
+            p = subprocess.run(["setpriv", "--inh-caps=-all", "--bounding-set=-all",
+                                sys.executable, "-c", _UNPRIVILEGED_CLI, json.dumps(args),
+                                *(str(o) for o, _ in cases)],
+                               env=_subprocess_env(), cwd=ROOT, capture_output=True, text=True,
+                               timeout=600)
+            out = [l for l in p.stdout.splitlines() if l.startswith("RESULT ")]
+            assert p.returncode == 0 and out, p.stdout + p.stderr
+            results = json.loads(out[-1][len("RESULT "):])
+        else:
+            results = []
+            for out, _ in cases:
+                rc = cli.main(TRAIN[:1] + ["--out", str(out)] + TRAIN[1:])
+                results.append([rc, capsys.readouterr().err])
+        for (rc, err), (out, what) in zip(results, cases):
+            line = _one_line(err)
             assert rc == 2 and what in line and str(out) in line, line
         assert list(ro.iterdir()) == []
     finally:
