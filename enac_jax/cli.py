@@ -129,6 +129,12 @@ def main(argv=None) -> int:
         return _dispatch(args)
     except (ConfigError, RobotError) as e:
         return _fail(str(e))
+    except OSError as e:       # e.g. run.checkpoint.CheckpointWriteError: a full disk
+        from .run.checkpoint import CheckpointWriteError
+        if not isinstance(e, CheckpointWriteError):
+            raise
+        print(f"enac-jax: error: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt as e:
         from .run.loop import Terminated
         if isinstance(e, Terminated):          # SIGTERM (a scheduler's stop): 128 + 15

@@ -154,3 +154,79 @@ def test_sigterm_raises_terminated_only_while_training():
             os.kill(os.getpid(), signal.SIGTERM)
             time.sleep(1)
     assert signal.getsignal(signal.SIGTERM) == before
+
+
+def test_full_disk_during_a_checkpoint_keeps_the_previous_one(tmp_path, capfd, monkeypatch):
+    """A real full filesystem (a 2 MiB tmpfs): the save of a checkpoint that does not fit raises
+    one CheckpointWriteError (Orbax's per-thread error logs kept out), the incomplete step is never
+    restored, the previous checkpoint restores exactly, and the CLI turns the error into one line
+    and exit status 1."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from enac_jax.run import checkpoint
+    from enac_jax.run.trainer import TrainState
+    if os.geteuid() != 0:
+        pytest.skip("mounting a small tmpfs needs root (CI runs as root)")
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(disk)],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+    try:
+        out = disk / "run"
+        out.mkdir()
+        small = TrainState(theta=jnp.arange(10.0), lstate={"a": jnp.ones(5)},
+                           key=jax.random.PRNGKey(0), update=jnp.int32(1))
+        mgr = checkpoint.manager(out)
+        assert checkpoint.save(mgr, small, 1)
+        big = small.replace(theta=jax.random.normal(jax.random.PRNGKey(1), (1_000_000,)),
+                            update=jnp.int32(2))        # 4 MB of incompressible data
+        capfd.readouterr()
+        with pytest.raises(checkpoint.CheckpointWriteError, match="checkpoint 2 not written: no "
+                           "space left on device; the earlier checkpoints are intact") as e:
+            checkpoint.save(mgr, big, 2)
+        assert "Traceback" not in capfd.readouterr().err
+        mgr.close()
+        assert not (out / "checkpoints" / "2.sha256").exists()
+        ts, step = checkpoint.restore_state(out, small)
+        assert step == 1
+        np.testing.assert_array_equal(np.asarray(ts.theta), np.asarray(small.theta))
+        err = e.value
+
+        def dispatch(args):
+            raise err
+        monkeypatch.setattr(cli, "_dispatch", dispatch)
+        assert cli.main(["plot", "--run", str(out)]) == 1
+        lines = [l for l in capfd.readouterr().err.splitlines() if l.strip()]
+        assert len(lines) == 1 and "no space left on device" in lines[0], lines
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
+def test_run_folder_on_a_read_only_mount_is_refused_before_any_work(tmp_path, capsys):
+    """A real read-only filesystem (a tmpfs remounted ro: root cannot write there either): a new
+    run and a resume are both refused with one line, exit status 2, before any compile."""
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root (CI runs as root)")
+    disk = tmp_path / "ro"
+    disk.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+    try:
+        (disk / "run").mkdir()
+        (disk / "run" / loop.MARKER).write_text("{}")
+        (disk / "run" / "config.yaml").write_text("train:\n  updates: 1\n")
+        subprocess.run(["mount", "-o", "remount,ro", str(disk)], check=True)
+        for args, what in ((["--resume", str(disk / "run")], "run folder is not writable"),
+                           (["--config", "quick", "--out", str(disk / "new")],
+                            "parent not writable")):
+            rc = cli.main(["train", *args, "--no-progress"])
+            err = [l for l in capsys.readouterr().err.splitlines() if not l.startswith("Failed")]
+            assert rc == 2 and len(err) == 1 and what in err[0], err
+        assert sorted(p.name for p in disk.rglob("*")) == ["config.yaml", loop.MARKER, "run"]
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)

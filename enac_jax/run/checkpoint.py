@@ -7,6 +7,8 @@ run's numbers (``TrainState.hp``) are not saved: they come from the run's config
 """
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 import sys
 from pathlib import Path
@@ -21,24 +23,65 @@ def manager(out: Path):
     return ocp.CheckpointManager((out / "checkpoints").absolute(), options=opts)
 
 
+class CheckpointWriteError(OSError):
+    """A checkpoint could not be written (a full disk, a quota, an I/O error). The step is not
+    complete -- no checksum file, so :func:`restore_state` never takes it -- and the earlier
+    checkpoints are untouched."""
+
+
+# what Orbax / TensorStore put in the ValueError of a failed write
+_WRITE_FAILURE = ("RESOURCE_EXHAUSTED", "No space left", "Failed writing", "os_error_code")
+
+
+@contextlib.contextmanager
+def _orbax_errors_as_one(where, step: int):
+    """Orbax logs a failed background write from each of its threads (absl ERROR, with
+    tracebacks) before it raises; while saving, its errors are kept to one exception."""
+    absl = logging.getLogger("absl")
+    level = absl.level
+    absl.setLevel(logging.CRITICAL)
+    try:
+        yield
+    except OSError as e:
+        raise CheckpointWriteError(f"{where}: checkpoint {step} not written: {e.strerror or e}; "
+                                   "the earlier checkpoints are intact") from None
+    except ValueError as e:
+        msg = str(e)
+        if not any(w in msg for w in _WRITE_FAILURE):
+            raise
+        why = ("no space left on device" if "No space left" in msg or "code='28'" in msg
+               else msg.splitlines()[0][:200])
+        raise CheckpointWriteError(f"{where}: checkpoint {step} not written: {why}; the earlier "
+                                   "checkpoints are intact") from None
+    finally:
+        absl.setLevel(level)
+
+
 def save(mgr, ts, step: int) -> bool:
     """Orbax save of ``step``, then its checksum file ``checkpoints/<step>.sha256`` (written
     atomically once the save has finished); checksum files of steps Orbax has deleted
-    (``max_to_keep``) are removed.  Returns whether Orbax saved the step."""
+    (``max_to_keep``) are removed.  Returns whether Orbax saved the step; a write that fails
+    (full disk, …) raises :class:`CheckpointWriteError`."""
     import orbax.checkpoint as ocp
     host = jax.device_get(ts.replace(hp=None))    # hp comes from the run's config, not the file
-    saved = bool(mgr.save(step, args=ocp.args.StandardSave(host)))
-    mgr.wait_until_finished()
+    with _orbax_errors_as_one(mgr.directory, step):
+        saved = bool(mgr.save(step, args=ocp.args.StandardSave(host)))
+        mgr.wait_until_finished()
     if jax.process_index() != 0:      # Orbax writes from the primary process; so do we
         return saved
     d = Path(mgr.directory)
     if saved:
         tmp = d / f"{step}.sha256.tmp"
-        with open(tmp, "w") as fh:
-            fh.write(checksum(host) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, d / f"{step}.sha256")
+        with _orbax_errors_as_one(d, step):
+            try:
+                with open(tmp, "w") as fh:
+                    fh.write(checksum(host) + "\n")
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                os.replace(tmp, d / f"{step}.sha256")
+            except OSError:
+                tmp.unlink(missing_ok=True)
+                raise
     else:
         print(f"warning: checkpoint {step} not saved (Orbax skipped it: a step >= {step} exists "
               f"in {d})", file=sys.stderr)
@@ -105,4 +148,4 @@ def restore_state(out: Path, template, step=None):
     return None, None
 
 
-__all__ = ["manager", "save", "checksum", "restore_state"]
+__all__ = ["manager", "save", "checksum", "restore_state", "CheckpointWriteError"]
