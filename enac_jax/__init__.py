@@ -13,7 +13,8 @@ Layout (imports point one way: ``cli`` → ``studies`` → ``run`` → ``learn``
   (``enac``) and the other learners (``baselines``);
 * ``run``: the jitted update (``trainer``), checkpoints, the training loop, evaluation;
 * ``studies``: the learner comparison (``compare``), generalisation (``generalise``);
-* ``report``: figures.
+* ``report``: figures (``figures``), the video of an episode (``video``), the HTML page of a
+  run (``page``).
 """
 import importlib
 

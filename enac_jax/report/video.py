@@ -100,7 +100,7 @@ def select_gl() -> str | None:
             return None
         tried.append(f"{backend}: {why}")
     _gl_error = ("no OpenGL for MuJoCo's renderer (" + "; ".join(tried) + "); install EGL "
-                 "(Debian: libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri) or OSMesa (libosmesa6), "
+                 "(Debian: libegl1 libopengl0 libegl-mesa0 libgl1-mesa-dri) or OSMesa (libosmesa6), "
                  "see docs/render.md")
     return _gl_error
 
@@ -454,6 +454,9 @@ def iter_frames(ep, panels: list, size: tuple[int, int], idx, phase_names=("SSP"
                 mujoco.mj_forward(m, p.data)
                 cam.lookat[:] = (rec["qpos"][0], rec["qpos"][1], 0.3)
                 renderer.update_scene(p.data, camera=cam, scene_option=opt)
+                # no floor reflection: its mirror image blurs the floor markers (and costs
+                # a fifth of the frame in software GL)
+                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
                 if bool(rec["live"]):
                     add_markers(renderer.scene, rec, weight)
                 img = renderer.render()
@@ -545,9 +548,9 @@ def render(tr, theta, out, controller: str = "both", params=None, size=(640, 480
 
     controller: 'ctc' (CTC alone), 'learned' (CTC + the ACTOR θ at σ = 0) or 'both' (side by
     side, same condition). params: the condition (default: the config's, ``ep.params.nominal()``).
-    size: (W, H) of one view, even (``both``: two views side by side, 2W × H); fps: video frames per second; speed: sim seconds per video
-    second; frames: only the first ``frames`` frames. Returns what was written (frames, seconds,
-    bytes)."""
+    size: (W, H) of one view, even (``both``: two views side by side, 2W × H); fps: video
+    frames per second; speed: sim seconds per video second; frames: only the first ``frames``
+    frames. Returns what was written (frames, seconds, bytes)."""
     if controller not in CONTROLLERS:
         raise ConfigError(f"--controller {controller!r}: one of {', '.join(CONTROLLERS)}")
     ep = tr.ep
@@ -640,7 +643,8 @@ def main(args) -> int:
     info = render(tr, theta, out, controller, params=params, size=size, fps=fps, speed=speed,
                   frames=frames, learned_label=learned_label, progress=progress,
                   header=f"{name}: {cond}, ×{speed:g} speed")
-    print(f"-> {out}: {info['frames']} frames of {len(info['fell'])} × {size[0]}x{size[1]} at {fps:g} fps, "
+    print(f"-> {out}: {info['frames']} frames of {len(info['fell'])} × {size[0]}x{size[1]} "
+          f"at {fps:g} fps, "
           f"{info['bytes'] / 1e6:.2f} MB, rendered in {info['render_s']:.1f} s", file=sys.stderr)
     print(out)
     return 0
