@@ -1,11 +1,12 @@
-"""Checks of the MEXONE MJCF model (models/mexone/scene.xml). Fast, CPU only."""
-from pathlib import Path
+"""Checks of the MEXONE MJCF model (the packaged models/mexone/scene.xml). Fast, CPU only."""
 
 import numpy as np
 import pytest
 import mujoco
 
-SCENE = Path(__file__).resolve().parents[1] / "models" / "mexone" / "scene.xml"
+from enac_jax import config
+
+SCENE = config.resource_path("models/mexone/scene.xml")
 
 SIDES = ("left", "right")
 JOINTS = (
