@@ -1,12 +1,10 @@
-"""benchmarks/throughput.py: argument checks and report (fast, always run) and a smoke run of the
-measured paths (compiles MJX shapes, ~3-5 min on 2 CPU cores: only with ENAC_BENCH_TEST=1).
-
-    ENAC_BENCH_TEST=1 .venv/bin/python -m pytest tests/test_benchmarks.py
-"""
+"""benchmarks/throughput.py: argument checks and report, the guard that the timed rollout is really
+batched, the timed window, and the MuJoCo C + NumPy baseline against the JAX controller. The
+timed runs themselves (bare / full MJX compiles, minutes on 2 CPU cores) are measured where they
+are reported (benchmarks/RESULTS.md), not here."""
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -18,10 +16,6 @@ if str(BENCH_DIR) not in sys.path:
     # importable by name, so that the spawned MuJoCo C workers can unpickle their target
     sys.path.insert(0, str(BENCH_DIR))
 import throughput as tp  # noqa: E402
-
-slow = pytest.mark.skipif(os.environ.get("ENAC_BENCH_TEST") != "1",
-                          reason="compiles MJX (minutes on CPU); set ENAC_BENCH_TEST=1")
-
 
 # --------------------------------------------------------------------------- fast
 def test_parse_args_defaults():
@@ -80,32 +74,11 @@ def test_ratios_and_table():
     assert "| ctc | 64 | error | — |" in tp.table(rows)
 
 
-# --------------------------------------------------------------------------- slow: compiles MJX
+# --------------------------------------------------------------------------- the episode of the benchmark
 @pytest.fixture(scope="module")
 def setup():
     cfg, ep, tr = tp.build("quick")
     return cfg, ep, tr, tp.reset_state(ep)
-
-
-@slow
-def test_main_smoke(tmp_path_factory, capsys):
-    """bare + full at batch 2 for 5 steps (the two compiled MJX shapes), MuJoCo C in 1 and 2
-    processes, JSON and table."""
-    out = tmp_path_factory.mktemp("bench") / "r.json"
-    rc = tp.main(["--batches", "2", "--steps", "5", "--variants", "bare,full", "--repeats", "1",
-                  "--mujoco-c", "--c-steps", "40", "--c-procs", "2", "--out", str(out)])
-    assert rc == 0
-    text = capsys.readouterr().out
-    res = json.loads(out.read_text())
-    assert res["complete"] and res["steps"] == 5 and res["device"] and res["versions"]["jax"]
-    rows = {r["variant"]: r for r in res["rows"]}
-    for v in ("bare", "full"):
-        assert rows[v]["batch"] == 2 and rows[v]["rate"] > 0 and rows[v]["compile_s"] > 0
-        assert len(rows[v]["times_s"]) == 1
-    assert rows["full"]["ratio"] == pytest.approx(rows["full"]["rate"] / rows["bare"]["rate"])
-    c1, c2 = rows["mujoco_c_1proc_paper"], rows["mujoco_c_2proc_paper"]
-    assert c1["rate"] > 0 and c2["rate"] > 0 and res["mujoco_c"]["all"]["procs"] == 2
-    assert text.rstrip().splitlines()[-1].startswith("| mujoco_c_2proc_paper | 2 |")
 
 
 def _scan_carry_shapes(jaxpr):
@@ -121,7 +94,6 @@ def _scan_carry_shapes(jaxpr):
     return out
 
 
-@slow
 @pytest.mark.parametrize("mode", ["ctc", "stochastic"])
 def test_rollout_really_batched(setup, mode):
     """Every env is simulated: the scan carries a (B, nq) qpos even where nothing depends on the
@@ -133,7 +105,6 @@ def test_rollout_really_batched(setup, mode):
     assert (3, ep.mj_model.nq) in _scan_carry_shapes(jaxpr.jaxpr)
 
 
-@slow
 def test_window_is_the_cut_reference(setup):
     """A short timed window is the config's Episode of the reference's first steps: its condition
     is the first rows of every table of the full one (the rest of EnvParams unchanged), and the
@@ -150,15 +121,6 @@ def test_window_is_the_cut_reference(setup):
         tp.window(ep, ep.horizon + 1)
 
 
-@slow
-def test_dyn_ours_runs(setup):
-    cfg, ep, tr, s0 = setup
-    q, v = tp.dyn_inputs(ep, s0, 2)
-    m = tp.measure(tp.make_dyn_ours(ep, 3), (q, v), repeats=1)
-    assert m["median_s"] > 0 and m["compile_s"] > 0
-
-
-@slow
 def test_mujoco_c_controller_matches_jax(setup):
     """The NumPy CTC of the MuJoCo C baseline gives the JAX controller's torques (both forms)."""
     import jax
@@ -192,7 +154,6 @@ def test_mujoco_c_controller_matches_jax(setup):
         assert np.linalg.norm(tj - tn) <= 1e-4 * np.linalg.norm(tn), form
 
 
-@slow
 def test_mujoco_c_tracks_reference(setup):
     """The baseline controller (paper form) carries MEXONE through the window in MuJoCo C."""
     cfg, ep, tr, s0 = setup

@@ -1,6 +1,5 @@
 """The RBF policy in the training harness (actor.kind), the trunk push of the episode, the compare table (rollouts-to-target, ENAC/REINFORCE ratio) and the generalisation
 conditions.  One MJX compile in this file (the push test's control step)."""
-import copy
 import dataclasses
 import json
 import math
@@ -12,7 +11,6 @@ import pytest
 
 from enac_jax.studies import compare, generalise
 from enac_jax import config
-from enac_jax.learn import fuzzy
 from enac_jax.run import trainer as train
 from enac_jax.biped.episode import Episode
 

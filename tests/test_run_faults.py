@@ -1,7 +1,6 @@
 """What a cluster does to a run folder, on real processes and signals (no MJX compile here): a
 SIGKILL in the middle of a metrics row, a second writer, a crashed writer's lock, a read-only run
 folder on resume, the exit statuses of SIGINT and SIGTERM."""
-import json
 import os
 import signal
 import subprocess

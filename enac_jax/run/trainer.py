@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from .. import distributed
-from ..biped.episode import Episode, EnvParams, EpisodeStats
+from ..biped.episode import Episode, EpisodeStats
 from ..config import Config
 from ..learn import fuzzy, policy
 from ..learn.baselines import get_learner
