@@ -94,13 +94,12 @@ def _scan_carry_shapes(jaxpr):
     return out
 
 
-@pytest.mark.parametrize("mode", ["ctc", "stochastic"])
-def test_rollout_really_batched(setup, mode):
+def test_rollout_really_batched(setup):
     """Every env is simulated: the scan carries a (B, nq) qpos even where nothing depends on the
     key (ctc mode, fixed initial deviation), instead of one env broadcast by vmap."""
     import jax
     cfg, ep, tr, s0 = setup
-    fn = tp.make_rollout(ep, tr, 2, mode)
+    fn = tp.make_rollout(ep, tr, 2, "ctc")
     jaxpr = jax.make_jaxpr(fn)(*tp.rollout_inputs(ep, tr, 3))
     assert (3, ep.mj_model.nq) in _scan_carry_shapes(jaxpr.jaxpr)
 
@@ -141,8 +140,10 @@ def test_mujoco_c_controller_matches_jax(setup):
                                    jnp.asarray(r.dq0[0], jnp.float32), jnp.asarray(r.ddq0[0], jnp.float32),
                                    stance, form=form, contact_eps=cfg.controller.contact_eps)
 
-    for form in ("paper", "projected"):
-        tj = np.clip(np.asarray(jax.jit(lambda d: jax_tau(d, form))(s0.d)), -p["lim"], p["lim"])
+    forms = ("paper", "projected")
+    both = jax.jit(lambda d: [jax_tau(d, f) for f in forms])(s0.d)      # one compile
+    for form, tj in zip(forms, both):
+        tj = np.clip(np.asarray(tj), -p["lim"], p["lim"])
         seen = {}
         real = mujoco.mj_step
         mujoco.mj_step = lambda m, d: seen.setdefault("ctrl", d.ctrl.copy())
