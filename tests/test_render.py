@@ -98,7 +98,10 @@ def test_convex_hull():
 
 @pytest.mark.parametrize("ext", [".mp4", ".gif"])
 def test_write_video(tmp_path, ext):
-    frames = [np.full((32, 48, 3), 40 * k, np.uint8) for k in range(5)]
+    frames = [np.zeros((32, 48, 3), np.uint8) for _ in range(5)]
+    for k, f in enumerate(frames):                 # a bar moving across a grey field
+        f[:] = 90
+        f[:, 8 * k:8 * k + 8] = (250, 120, 20)
     out = tmp_path / f"v{ext}"
     assert video.write_video(out, iter(frames), fps=10, total=5, progress=False) == 5
     back = _read_frames(out)
@@ -211,7 +214,7 @@ class _Media(HTMLParser):
 @pytest.mark.parametrize("ext", [".gif", ".mp4"])
 def test_report_self_contained(run_folder, tmp_path, capsys, ext):
     clip = tmp_path / f"clip{ext}"
-    video.write_video(clip, iter([np.full((32, 48, 3), 60 * k, np.uint8) for k in range(3)]),
+    video.write_video(clip, iter([np.full((32, 48, 3), 60 * k + 30, np.uint8) for k in range(3)]),
                       fps=10, progress=False)
     before = sorted(p.name for p in run_folder.iterdir())
     out = tmp_path / "report.html"

@@ -38,6 +38,7 @@ table{border-collapse:collapse;font-size:.88em;margin:6px 0}
 td,th{border:1px solid #d0d7de;padding:3px 8px;text-align:right}
 th{background:#f3f5f7}td:first-child,th:first-child,td.l{text-align:left}
 .figs{display:flex;flex-wrap:wrap;gap:10px}.figs figure{margin:0;flex:1 1 340px;max-width:540px}
+.figs figure.wide{flex:1 1 100%;max-width:100%}
 figure img{width:100%;border:1px solid #d0d7de}figcaption{font-size:.82em;color:#57606a}
 pre{background:#f6f8fa;padding:8px;font-size:.8em;overflow:auto;max-height:480px}
 video,.video img{max-width:100%;border:1px solid #d0d7de}
@@ -142,8 +143,16 @@ def learning_table(rows: list) -> str:
     return _table(head, out)
 
 
-def _figures(run: Path) -> list[tuple[str, str]]:
-    """(caption, data URI) of the figures: the run's PNGs, missing ones redrawn elsewhere."""
+def _png_aspect(path: Path) -> float:
+    """Width / height of a PNG (its IHDR chunk)."""
+    head = Path(path).read_bytes()[:24]
+    w, h = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    return w / max(h, 1)
+
+
+def _figures(run: Path) -> list[tuple[str, str, bool]]:
+    """(caption, data URI, wide) of the figures: the run's PNGs, missing ones redrawn
+    elsewhere; wide: a figure of several panels (first and last θ side by side)."""
     have = {f: run / f for f, _ in FIGURES if (run / f).is_file()}
     missing = [f for f, _ in FIGURES if f not in have]
     tmpdir = None
@@ -157,7 +166,8 @@ def _figures(run: Path) -> list[tuple[str, str]]:
             for p in plot_run(tmpdir):
                 if p.name in missing:
                     have[p.name] = p
-        return [(cap, data_uri(have[f])) for f, cap in FIGURES if f in have]
+        return [(cap, data_uri(have[f]), _png_aspect(have[f]) > 2.2) for f, cap in FIGURES
+                if f in have]
     finally:
         if tmpdir is not None:
             shutil.rmtree(tmpdir, ignore_errors=True)
@@ -228,8 +238,8 @@ def build_page(run, video=None) -> str:
     figs = _figures(run)
     if figs:
         parts.append("<h2>Learning curves and traces</h2><div class=figs>" + "".join(
-            f"<figure><img src=\"{uri}\" alt=\"{_e(cap)}\"><figcaption>{_e(cap)}</figcaption>"
-            "</figure>" for cap, uri in figs) + "</div>")
+            f"<figure{' class=wide' if wide else ''}><img src=\"{uri}\" alt=\"{_e(cap)}\">"
+            f"<figcaption>{_e(cap)}</figcaption></figure>" for cap, uri, wide in figs) + "</div>")
     for title, body in _tables(run):
         parts.append(f"<h2>{_e(title)}</h2>{body}")
     if (run / "config.yaml").is_file():

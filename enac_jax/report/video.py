@@ -283,12 +283,14 @@ _fonts: dict = {}
 
 
 def _font(px: int):
+    """DejaVu Sans (shipped with matplotlib: it has θ and ×, Pillow's own font is ASCII only)."""
     from PIL import ImageFont
     if px not in _fonts:
         try:
+            from matplotlib import font_manager
+            _fonts[px] = ImageFont.truetype(font_manager.findfont("DejaVu Sans"), px)
+        except (ImportError, OSError, ValueError):
             _fonts[px] = ImageFont.load_default(size=px)
-        except TypeError:                        # a Pillow without scalable default font
-            _fonts[px] = ImageFont.load_default()
     return _fonts[px]
 
 
@@ -391,7 +393,8 @@ def draw_soles(img, traj: dict, i: int, weight: float, span: float = 0.36, trail
             r = max(2.5, S * 0.025)
             dr.ellipse((x - r, y - r, x + r, y + r), fill=rgb(name), outline=(0, 0, 0, 255))
     dr.rectangle((0, 0, S - 1, S - 1), outline=(200, 200, 200, 255))
-    dr.text((4, 2), f"soles from above, {span * 100:.0f} cm", fill=(230, 230, 230, 255),
+    title = f"soles from above, {span * 100:.0f} cm" if S >= 150 else f"soles, {span * 100:.0f} cm"
+    dr.text((4, 2), title, fill=(230, 230, 230, 255),
             font=_font(max(8, S // 14)))
     im = Image.fromarray(img).convert("RGBA")
     im.alpha_composite(inset, (w - S - 6, h - S - int(h / 26 * 1.8)))
@@ -480,14 +483,35 @@ def iter_frames(ep, panels: list, size: tuple[int, int], idx, phase_names=("SSP"
         renderer.close()
 
 
+def _write_gif(path: Path, frames: list, fps: float, colors: int = 128) -> None:
+    """An animated GIF with one palette for all frames (taken from up to 8 of them) and no
+    dithering: the tracking camera moves the whole floor every frame, so per-frame palettes and
+    dithered noise would make every frame a different picture to compress (a third larger)."""
+    import numpy as np
+    from PIL import Image
+    pick = np.unique(np.linspace(0, len(frames) - 1, min(8, len(frames))).round().astype(int))
+    w = frames[0].shape[1]
+    # the marker and text colours as blocks of their own, or the median cut merges them away
+    # (they are a few pixels of each frame)
+    keys = [tuple(int(255 * v) for v in c[:3]) for c in COLORS.values()] \
+        + [(255, 255, 255), (0, 0, 0), (255, 80, 80), (200, 200, 200)]
+    swatch = np.repeat(np.repeat(np.array(keys, np.uint8)[None], 24, axis=0),
+                       max(1, w // len(keys)), axis=1)
+    swatch = np.pad(swatch, ((0, 0), (0, w - swatch.shape[1]), (0, 0)), mode="edge")
+    mosaic = Image.fromarray(np.concatenate([frames[i] for i in pick] + [swatch] * len(pick)))
+    pal = mosaic.quantize(colors=colors, method=Image.Quantize.MEDIANCUT,
+                          dither=Image.Dither.NONE)
+    ims = [Image.fromarray(f).quantize(palette=pal, dither=Image.Dither.NONE) for f in frames]
+    ims[0].save(path, format="GIF", save_all=True, append_images=ims[1:],
+                duration=int(round(1000.0 / fps)), loop=0)
+
+
 def write_video(path: Path, frames, fps: float, total: int | None = None,
                 progress: bool = True) -> int:
     """Write the frames to ``path`` (.mp4: H.264 yuv420p; .gif) through a hidden temporary file
     beside it, renamed when complete (an interrupted or failed render leaves nothing). Returns
     the frame count."""
     import imageio.v2 as iio2
-    import imageio.v3 as iio3
-    import numpy as np
     from tqdm import tqdm
     path = Path(path)
     tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
@@ -500,8 +524,7 @@ def write_video(path: Path, frames, fps: float, total: int | None = None,
                 stack.append(f)
                 bar.update(1)
             n = len(stack)
-            iio3.imwrite(tmp, np.stack(stack), extension=".gif", plugin="pillow",
-                         duration=1000.0 / fps, loop=0)
+            _write_gif(tmp, stack, fps)
         else:
             w = iio2.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
                                 pixelformat="yuv420p", macro_block_size=2, quality=7,
