@@ -16,8 +16,9 @@ user geoms, on the floor:
 * one bar per sensing point, its height proportional to the point's force (orange; the robot's
   weight is ``BAR_PER_WEIGHT`` metres);
 
-and, in a corner of the frame, the controller, the time, the control step, the footstep and its
-phase, and the RMS ZMP error so far. ``controller="both"`` renders CTC alone and CTC + the
+a top-down inset of the same (``draw_soles``: the loaded soles seen from above, with the last
+0.12 s of the ZMP and of the reference as trails) and, in a corner of the frame, the controller,
+the time, the control step, the footstep and its phase, and the RMS ZMP error so far. ``controller="both"`` renders CTC alone and CTC + the
 learned compensator on the same condition (same model error, same initial deviation) side by
 side. A single step lasts 0.67 s, so the default playback is slowed (``speed`` = 0.25: a quarter
 of real time); ``speed`` = 1 is real time.
