@@ -1,6 +1,6 @@
 """CTC alone on MEXONE: each controller form, exact model vs the default mismatch + deviations.
 
-Usage: python benchmarks/ctc_table.py [--config configs/quick.yaml] [--forms hybrid,...] [--set k=v ...]
+Usage: python benchmarks/ctc_table.py [--config quick] [--forms hybrid,...] [--set k=v ...]
                                       [--out benchmarks/ctc_table.json]
 """
 import argparse

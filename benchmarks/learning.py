@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Time-to-learn: wall-clock and rollouts until the learned compensator halves CTC-alone's error.
 
-    python benchmarks/learning.py [--config configs/gpu.yaml] [--set k=v ...] [--target-frac 0.5]
+    python benchmarks/learning.py [--config gpu] [--set k=v ...] [--target-frac 0.5]
         [--max-updates N] [--eval-every 1] [--out FILE.json]
 
 Target: the deterministic (σ = 0) RMS ZMP error of the paper's initial condition (the config's
