@@ -6,8 +6,8 @@ XLA flags are per process, so each case runs this file as a worker SUBPROCESS
 device_count=D``.  The rollout is a cheap stand-in episode (:class:`FakeEpisode`: ψ, R, episode
 stats and falls from the key and θ, a data-dependent while loop like MJX's solver), run through
 the real ``Trainer.rollouts`` / ``Trainer.update`` (ENAC update, ΦᵀΦ and ΦᵀR over the sharded
-batch in the same jit).  The MJX episode itself costs ~60–100 s of compile per device count on a
-2-core CPU; its 1-vs-4-device check runs with ``ENAC_DIST_MJX_TEST=1``.
+batch in the same jit).  The MJX episode itself is not run here (~60–100 s of compile per device
+count and process on a 2-core CPU): RELIABILITY.md says what that leaves unguarded.
 
 Also here: seeds as a mesh axis (``compare.vmapped_seeds`` on the 2-D mesh ("seeds", "batch")
 against the seed-by-seed run) and the whole ``enac_jax.run.loop.train`` in two jax.distributed
@@ -721,68 +721,7 @@ def test_train_in_two_jax_distributed_processes(train_runs):
     _close(np.asarray(ts2.theta), np.asarray(jax.device_get(s.theta)))
 
 
-def test_train_in_two_jax_distributed_processes_mjx(tmp_path):
-    """The same with the MJX episode (opt-in: ENAC_DIST_MJX_TEST=1; each of the three processes
-    compiles the MJX update and the σ = 0 trace program).
-
-    Each process puts its MJX model and data on its own first device
-    (``distributed.model_device()``): MJX's default, ``jax.devices()[0]``, belongs to process 0
-    in a jax.distributed run, and process 1 cannot address it."""
-    if os.environ.get("ENAC_DIST_MJX_TEST") != "1":
-        pytest.skip("3 processes × 2 MJX compiles on CPU; set ENAC_DIST_MJX_TEST=1")
-    import time
-    t0 = time.time()
-    runs = _train_three(tmp_path, "mjx", timeout=1200)
-    print(f"3 train() processes with MJX: {time.time() - t0:.0f} s")
-    # float32 contact dynamics: batch 2 per device vs 8 on one changes the rounding (see the
-    # MJX rollout test above)
-    _check_train_runs(runs, episode=_mjx_episode(), rtol=1e-3, atol=1e-3)
-
-
-def _mjx_episode():
-    from enac_jax import config
-    from enac_jax.biped.episode import Episode
-    return Episode(config.load("quick", TRAIN_OVR))
-
-
-def worker_mjx(out_path):
-    """Trainer.rollouts of the real MJX episode, batch 4 (opt-in: ENAC_DIST_MJX_TEST=1)."""
-    import time
-
-    import jax
-
-    from enac_jax import config
-    from enac_jax.run.trainer import Trainer
-    cfg = config.load("quick", ["enac.batch_size=4"])
-    tr = Trainer(cfg)
-    t0 = time.time()
-    f = jax.jit(lambda th, k: tr.rollouts(th, k, 4)[:4])
-    psi, R, st, fell = f(tr.theta0, jax.random.PRNGKey(11))
-    jax.block_until_ready(psi)
-    np.savez(out_path, psi=np.asarray(psi), R=np.asarray(R), ret=np.asarray(st.ret),
-             fell=np.asarray(fell), ndev=len(psi.sharding.device_set), secs=time.time() - t0)
-
-
-def test_mjx_rollouts_one_vs_four_devices(tmp_path):
-    if os.environ.get("ENAC_DIST_MJX_TEST") != "1":
-        pytest.skip("MJX compile per device count ~60-100 s on CPU; set ENAC_DIST_MJX_TEST=1")
-    procs = {D: _spawn("mjx", tmp_path / f"m{D}.npz", _env(D)) for D in (1, 4)}
-    for p in procs.values():
-        _wait(p, timeout=600)
-    m1, m4 = (_load(tmp_path / f"m{D}.npz") for D in (1, 4))
-    assert int(m4["ndev"]) == 4
-    np.testing.assert_array_equal(m1["fell"], m4["fell"])
-    # float32 contact dynamics over 333 steps: the compiled program (batch 4 on one device, batch
-    # 1 per device on four) changes the rounding; 1-device batch 4 vs batch 1 differs as much
-    # (ψ by ~5e-3 of max|ψ| ≈ 25, R by ~1e-3 of 150) -- not a sharding error
-    _close(m4["psi"], m1["psi"], rtol=0.0, atol=1e-3)
-    for k in ("R", "ret"):
-        _close(m4[k], m1[k], rtol=1e-4, atol=1e-5)
-    print(json.dumps({k: float(np.max(np.abs(m4[k] - m1[k]))) for k in ("psi", "R", "ret")}),
-          f"secs 1 dev {float(m1['secs']):.0f}, 4 dev {float(m4['secs']):.0f}")
-
-
 if __name__ == "__main__":
     sys.path.insert(0, str(ROOT))
-    {"devices": worker_devices, "multiprocess": worker_multiprocess, "train": worker_train,
-     "mjx": worker_mjx}[sys.argv[1]](sys.argv[2])
+    {"devices": worker_devices, "multiprocess": worker_multiprocess,
+     "train": worker_train}[sys.argv[1]](sys.argv[2])

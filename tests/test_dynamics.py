@@ -34,12 +34,7 @@ TEST_MODELS = sorted(p.name for p in MODELS_DIR.glob("*.xml"))
 assert len(TEST_MODELS) >= 4, TEST_MODELS
 
 MODEL_PARAMS = [pytest.param(str(MODELS_DIR / n), id=n[:-4]) for n in TEST_MODELS] + [
-    pytest.param(
-        str(MEXONE),
-        id="mexone",
-        marks=pytest.mark.skipif(not MEXONE.exists(), reason="models/mexone/mexone.xml not present"),
-    )
-]
+    pytest.param(str(MEXONE), id="mexone")]
 
 RTOL64 = 1e-9  # relative (norm of difference / norm of reference), float64
 RTOL32_MJX = 1e-5  # relative Frobenius, our float32 M vs MJX float32 M
@@ -229,22 +224,11 @@ def test_gravity_disabled_flag():
 # ---------------------------------------------------------- float32 vs MJX
 
 
-# MJX compiles slowly on CPU (~6 s for floating_ball, ~13 s of CPU for the
-# humanoid), so by default MJX runs on the tree with free, ball, slide and hinge
-# joints only; set ENAC_JAX_SLOW_TESTS=1 to add the humanoid. The float64 test
-# above covers every model (humanoid included) against MuJoCo C, and
+# MJX on the tree with free, ball, slide and hinge joints (~6 s of compile on CPU) and on the
+# humanoid (~13 s). The float64 test above covers every model against MuJoCo C, and
 # test_float32_vs_mujoco the humanoid in float32 against MuJoCo C.
-SLOW = bool(os.environ.get("ENAC_JAX_SLOW_TESTS"))
-MJX_PARAMS = [
-    MODEL_PARAMS[TEST_MODELS.index("floating_ball.xml")],
-    pytest.param(
-        str(MEXONE),
-        id="mexone",
-        marks=pytest.mark.skipif(
-            not (SLOW and MEXONE.exists()), reason="slow (ENAC_JAX_SLOW_TESTS=1) or no mexone.xml"
-        ),
-    ),
-]
+MJX_PARAMS = [MODEL_PARAMS[TEST_MODELS.index("floating_ball.xml")],
+              pytest.param(str(MEXONE), id="mexone")]
 
 
 @pytest.mark.parametrize("path", MJX_PARAMS)
