@@ -7,7 +7,6 @@ nothing is hard-coded.
 from __future__ import annotations
 
 import functools
-import os
 from pathlib import Path
 
 import jax
