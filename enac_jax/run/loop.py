@@ -130,7 +130,8 @@ def train(cfg: Config, out: str | Path, resume: bool = False, init_from: str | N
                         shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
             return _train(cfg, out, tr=Trainer(cfg), main=main, resume=resume,
                           init_from=init_from, progress=progress, stop_after=stop_after)
-    except ConfigError:   # refused before writing (e.g. a bad --init-from): leave nothing behind
+    except BaseException:  # stopped before writing (a bad model or --init-from, Ctrl-C while it
+        # compiles): a folder this call created holds only the lock, and goes
         if created and main and out.is_dir() and [p.name for p in out.iterdir()] == [LOCK]:
             shutil.rmtree(out)
         raise
