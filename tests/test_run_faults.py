@@ -1,6 +1,7 @@
 """What a cluster does to a run folder, on real processes and signals (no MJX compile here): a
 SIGKILL in the middle of a metrics row, a second writer, a crashed writer's lock, a read-only run
 folder on resume, the exit statuses of SIGINT and SIGTERM."""
+import contextlib
 import os
 import signal
 import subprocess
@@ -35,6 +36,22 @@ with run_lock(Path(sys.argv[1])):
     print("locked", flush=True)
     time.sleep(600)
 """
+
+
+@contextlib.contextmanager
+def _tmpfs(path: Path, size: str):
+    """A real small filesystem mounted at ``path`` (root: CI runs as root), unmounted after."""
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root (CI runs as root)")
+    path.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+    try:
+        yield path
+    finally:
+        subprocess.run(["umount", "-l", str(path)], capture_output=True)
 
 
 def _env():
@@ -165,15 +182,7 @@ def test_full_disk_during_a_checkpoint_keeps_the_previous_one(tmp_path, capfd, m
     import numpy as np
     from enac_jax.run import checkpoint
     from enac_jax.run.trainer import TrainState
-    if os.geteuid() != 0:
-        pytest.skip("mounting a small tmpfs needs root (CI runs as root)")
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(disk)],
-                       capture_output=True, text=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
-    try:
+    with _tmpfs(tmp_path / "disk", "2m") as disk:
         out = disk / "run"
         out.mkdir()
         small = TrainState(theta=jnp.arange(10.0), lstate={"a": jnp.ones(5)},
@@ -200,22 +209,12 @@ def test_full_disk_during_a_checkpoint_keeps_the_previous_one(tmp_path, capfd, m
         assert cli.main(["plot", "--run", str(out)]) == 1
         lines = [l for l in capfd.readouterr().err.splitlines() if l.strip()]
         assert len(lines) == 1 and "no space left on device" in lines[0], lines
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], capture_output=True)
 
 
 def test_run_folder_on_a_read_only_mount_is_refused_before_any_work(tmp_path, capsys):
     """A real read-only filesystem (a tmpfs remounted ro: root cannot write there either): a new
     run and a resume are both refused with one line, exit status 2, before any compile."""
-    if os.geteuid() != 0:
-        pytest.skip("mounting a tmpfs needs root (CI runs as root)")
-    disk = tmp_path / "ro"
-    disk.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)],
-                       capture_output=True, text=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
-    try:
+    with _tmpfs(tmp_path / "ro", "1m") as disk:
         (disk / "run").mkdir()
         (disk / "run" / loop.MARKER).write_text("{}")
         (disk / "run" / "config.yaml").write_text("train:\n  updates: 1\n")
@@ -227,5 +226,3 @@ def test_run_folder_on_a_read_only_mount_is_refused_before_any_work(tmp_path, ca
             err = [l for l in capsys.readouterr().err.splitlines() if not l.startswith("Failed")]
             assert rc == 2 and len(err) == 1 and what in err[0], err
         assert sorted(p.name for p in disk.rglob("*")) == ["config.yaml", loop.MARKER, "run"]
-    finally:
-        subprocess.run(["umount", "-l", str(disk)], capture_output=True)
