@@ -414,9 +414,8 @@ def worker_train(out_path):
     from enac_jax import config
     from enac_jax.run import loop
     from enac_jax.run.trainer import Trainer
-    if os.environ.get("ENAC_DIST_TRAIN_EPISODE", "fake") == "fake":    # "mjx": the real one
-        fake = _train_episode_cls()()
-        loop.Trainer = lambda cfg: Trainer(cfg, fake)
+    fake = _train_episode_cls()()
+    loop.Trainer = lambda cfg: Trainer(cfg, fake)
     cfg = config.load("quick", TRAIN_OVR)
     loop.train(cfg, run, progress=False)
     import jax
@@ -625,18 +624,17 @@ def _layout(files):
     return sorted({re.sub(r"/[0-9a-f]{32}$", "/<hash>", f) for f in files})
 
 
-def _train_three(d, episode="fake", timeout=600):
+def _train_three(d, timeout=600):
     """train() of one tiny config (batch 8, 2 updates, a checkpoint after each) three times at
     once: two jax.distributed processes of 2 CPU devices each into one run folder, and one process
     of 1 device into another."""
     port = _free_port()
-    ep = {"ENAC_DIST_TRAIN_EPISODE": episode}
     procs = {f"p{i}": _spawn("train", d / f"p{i}.json",
                              _env(2, ENAC_DIST_RUN=str(d / "run2"),
                                   JAX_COORDINATOR_ADDRESS=f"127.0.0.1:{port}",
-                                  JAX_NUM_PROCESSES="2", JAX_PROCESS_ID=str(i), **ep))
+                                  JAX_NUM_PROCESSES="2", JAX_PROCESS_ID=str(i)))
              for i in range(2)}
-    procs["one"] = _spawn("train", d / "one.json", _env(1, ENAC_DIST_RUN=str(d / "run1"), **ep))
+    procs["one"] = _spawn("train", d / "one.json", _env(1, ENAC_DIST_RUN=str(d / "run1")))
     logs = {}
     try:
         for k, p in procs.items():

@@ -155,7 +155,6 @@ class Episode:
         self.horizon = self.ref.horizon
         r = self.ref
         sp = self.spec
-        self.comp_dof = jnp.asarray(sp.joint_dof[sp.comp_index])
         legs = sp.leg_index.reshape(-1)
         self.leg_q = jnp.asarray(sp.joint_qpos[legs])
         self.leg_v = jnp.asarray(sp.joint_dof[legs])
