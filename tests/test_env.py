@@ -14,6 +14,14 @@ EXACT = ["model_error.mass_rel=0", "model_error.com_rel=0", "model_error.inertia
 
 
 @pytest.fixture(scope="module")
+def trainer():
+    """The quick config's Trainer: its σ = 0 / CTC evaluation program (record=True, n=1) is the
+    one eval, train()'s traces, render and the other test modules run (one compile per suite)."""
+    from enac_jax.run.trainer import Trainer
+    return Trainer(config.load("quick"))
+
+
+@pytest.fixture(scope="module")
 def episode():
     cfg = config.load("quick", EXACT)
     return env.Episode(cfg)
@@ -60,12 +68,21 @@ def test_estimated_model_and_hot_path(episode):
     np.testing.assert_allclose(np.asarray(b), out + mh.dof_armature * a, rtol=1e-8, atol=1e-8)
 
 
-def test_ctc_alone_completes_the_step(episode):
-    def reward_fn(dx, dy):
-        return -(dx ** 2 + dy ** 2)
-    f = jax.jit(lambda k: episode.rollout(episode.params, k, reward_fn, mode="ctc", record=True))
-    psi, R, st, fell, traj = f(jax.random.PRNGKey(0))
-    s = env.summarize(jax.device_get(st), np.asarray(fell), episode.horizon)
+def test_ctc_alone_completes_the_step(trainer, episode):
+    """CTC alone with the exact model and no initial deviation (the EXACT config's condition, as
+    a value of the quick episode: Episode.condition) completes the step on the stance sole."""
+    ep = trainer.ep
+    zero = config.load("quick", EXACT)
+    params = ep.condition(ep.params.nominal(), model_error=zero.model_error,
+                          deviation=(np.zeros(len(ep.leg_q), np.float32),) * 2)
+    # (init_scale: the size of *random* deviations, unused by a fixed one)
+    same = params.replace(init_scale=episode.params.init_scale)
+    for a, b in zip(jax.tree_util.tree_leaves(same), jax.tree_util.tree_leaves(episode.params)):
+        np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-6, atol=1e-9)
+    st, fell, traj = trainer.evaluate(trainer.theta0, jax.random.PRNGKey(0), mode="ctc",
+                                      record=True, n=1, params=params)
+    traj = jax.tree_util.tree_map(lambda x: np.asarray(x)[0], traj)
+    s = env.summarize(jax.device_get(st), np.asarray(fell), ep.horizon)
     assert s["fell"] == 0
     assert bool(np.all(np.asarray(traj["live"])))
     for k in ("dzmp", "qerr_leg", "verr_leg", "tau_comp", "F"):

@@ -183,22 +183,3 @@ def test_pd_stand_contacts(model):
     mg = m.body_subtreemass[0] * -m.opt.gravity[2]
     assert abs(fz - mg) < 0.05 * mg, (fz, mg)
     assert abs(d.qpos[2] - m.key("stand").qpos[2]) < 0.01   # still standing
-
-
-def test_mjx_step(model):
-    jax = pytest.importorskip("jax")
-    from mujoco import mjx
-
-    mx = mjx.put_model(model)
-    dx = mjx.make_data(mx)
-    dx = dx.replace(qpos=jax.numpy.asarray(model.key("stand").qpos))
-    # backend optimisation off: the XLA CPU compile of mjx.step dominates this test's time
-    step = jax.jit(mjx.step).lower(mx, dx)
-    try:
-        step = step.compile(compiler_options={"xla_backend_optimization_level": 0,
-                                              "xla_llvm_disable_expensive_passes": True})
-    except Exception:  # older/newer jaxlib without these options
-        step = step.compile()
-    dx = step(mx, dx)
-    assert np.all(np.isfinite(np.asarray(dx.qpos)))
-    assert np.all(np.isfinite(np.asarray(dx.qvel)))

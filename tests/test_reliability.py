@@ -4,23 +4,28 @@ Runs use the quick config with the overrides test_train.py uses (``OVR``), so th
 program is a persistent-cache hit (tests/conftest.py's cache is handed to the subprocesses).
 
 * ``run_a`` -- the uninterrupted reference, trained in-process by ``loop.train`` with the
-  ``update`` program the seed-1 trainer has already traced (train.seed is not part of the program;
-  a changed program would show up as a mismatch below, never as a silent pass); no trace files
-  or figures (they cost a trace and do not enter the comparison).
+  ``update`` program the seed-1 trainer has already traced (``Trainer`` shares it by
+  ``trainer.program_key``, which leaves train.seed out; a program that differed from the CLI
+  processes' own would show up as a mismatch below, never as a silent pass); no trace files or
+  figures (they cost a trace and do not enter the comparison).
 * CLI subprocesses (``python -m enac_jax.cli train``), started in the background by a thread
-  (:class:`_Orchestra`) while the in-process tests compute:
+  (:class:`_Orchestra`) once this process has compiled their programs (``warm``), while the
+  in-process tests compute:
   ``b`` is SIGKILLed at a random moment after its first checkpoint appears (half of the seeds:
   during the next checkpoint save), then ``--resume``d; ``c`` runs with
   ``train.checkpoint_every=10`` (no checkpoint yet) and gets SIGTERM right after its first metrics
-  row: the handler must write the checkpoint and exit with 130; then ``--resume --force`` with a
-  changed key that does not touch training (``compare.seeds``).
+  row: the handler must write the checkpoint and exit with 143; then ``--resume --force`` with a
+  changed key that does not touch training (``compare.seeds``). The resumes run ``cli.main`` in
+  this process.
 
 Set ``ENAC_RELIABILITY_SEED`` to replay the SIGKILL moment of a failing run (it is printed in
 the assertion messages).
 """
 from __future__ import annotations
 
+import contextlib
 import copy
+import io
 import json
 import os
 import random
@@ -211,20 +216,18 @@ class _Orchestra(threading.Thread):
                 b.done()
                 self.info["b_steps_at_kill"] = _steps(self.b)
                 self.info["b_rows_at_kill"] = _rows(self.b)
-            if b.done() and "b_resume" not in P:
+            if b.done() and "b_steps_at_exit" not in self.info:
                 self.info.setdefault("b_steps_at_kill", _steps(self.b))
                 self.info.setdefault("b_rows_at_kill", _rows(self.b))
                 self.info.setdefault("b_killed", False)
-                self._start("b_resume", ["train", "--resume", str(self.b), "--no-progress"])
+                self.info["b_steps_at_exit"] = _steps(self.b)
             c = P["c"]
             if sigint_sent is None and watcher.poll() is not None:
                 sigint_sent = now
-            if c.done() and "c_resume" not in P:
+            if c.done() and "c_steps_at_exit" not in self.info:
                 self.info["c_steps_at_exit"] = _steps(self.c)
                 self.info["c_rows_at_exit"] = _rows(self.c)
-                self._start("c_resume", ["train", "--resume", str(self.c), "--force", "--set",
-                                         "compare.seeds=2", "--no-progress"])
-            if all(n in P and P[n].done() for n in ("b_resume", "c_resume")):
+            if b.done() and c.done():
                 self.info["wall_s"] = {n: round(p.t1 - p.t0, 1) for n, p in P.items()}
                 return
             time.sleep(0.02)
@@ -233,18 +236,47 @@ class _Orchestra(threading.Thread):
 
     def stop(self):
         for p in self.procs.values():     # only the processes this module started
+            if isinstance(p, _InProcess):
+                continue
             if p.p.poll() is None:
                 p.p.kill()
                 p.p.wait()
             p.done()
 
 
+class _InProcess:
+    """A CLI command run in this process (``cli.main``), with _Proc's rc, args, text, describe."""
+
+    def __init__(self, name, args):
+        self.name, self.args = name, args
+        buf = io.StringIO()
+        t0 = time.time()
+        with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
+            self.rc = cli.main(args)
+        self.wall_s, self._text = time.time() - t0, buf.getvalue()
+
+    def text(self):
+        return self._text
+
+    def describe(self):
+        return f"{self.name} (in-process): rc={self.rc}, {self.wall_s:.0f} s\n{self._text[-3000:]}"
+
+
 @pytest.fixture(scope="module")
-def orchestra(tmp_path_factory):
+def orchestra(tmp_path_factory, warm):
     o = _Orchestra(tmp_path_factory.mktemp("cli_runs"))
     o.start()
     yield o
     o.stop()
+
+
+@pytest.fixture(scope="module")
+def warm(trainer1, seed1_update):
+    """The programs every CLI run of this module executes -- the update (seed1_update compiled it)
+    and the σ = 0 trace rollout of train()'s traces_first/last -- compiled once, in this process,
+    into the persistent cache, before the CLI processes start: they then load them, instead of
+    compiling the same two programs side by side on the same cores."""
+    loop.save_traces(trainer1, trainer1.theta0, None, write=False)
 
 
 @pytest.fixture(scope="module")
@@ -257,10 +289,17 @@ def overlap(request):
 
 @pytest.fixture(scope="module")
 def runs(orchestra):
+    """The background runs b and c, then their resumes: ``train --resume`` through ``cli.main``
+    in this process (the signals under test hit the CLI processes; the resumes share this
+    process's compiled programs, trainer.program_key)."""
     orchestra.join(RUNS_TIMEOUT_S + 60)
     if orchestra.error is not None:
         raise orchestra.error
     assert not orchestra.is_alive(), "background CLI runs did not finish"
+    P = orchestra.procs
+    P["b_resume"] = _InProcess("b_resume", ["train", "--resume", str(orchestra.b), "--no-progress"])
+    P["c_resume"] = _InProcess("c_resume", ["train", "--resume", str(orchestra.c), "--force", "--set",
+                                            "compare.seeds=2", "--no-progress"])
     return orchestra
 
 
@@ -283,10 +322,11 @@ def _train_in_process(trainer, cfg, out, **kw):
 
 @pytest.fixture(scope="module")
 def run_a(trainer1, tmp_path_factory):
-    """The uninterrupted reference run (seed 0), in-process, sharing trainer1's update program."""
+    """The uninterrupted reference run (seed 0), in-process: its Trainer shares trainer1's
+    episode and update program (trainer.program_key: train.seed is not part of it)."""
     cfg0 = config.load("quick", OVR)
     t0 = Trainer(cfg0)
-    t0.update = trainer1.update
+    assert t0.update is trainer1.update
     return _train_in_process(t0, cfg0, tmp_path_factory.mktemp("inproc") / "a")
 
 

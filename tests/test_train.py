@@ -80,3 +80,22 @@ def test_init_from_and_eval(runs, tmp_path):
     for k in ("episodes", "fell", "zmp_rms_x_mm", "zmp_rms_y_mm", "joint_pos_rms_rad", "return"):
         assert k in out and k in out["ctc_only"]
     assert out["heldout_init"]["learned"]["episodes"] == 2
+
+
+def test_program_key_shares_only_what_the_loop_reads(runs):
+    """Trainers of configs that differ only in what the loop reads share the episode and the
+    jitted programs (the runs above: resume and --init-from); every key the program reads
+    separates them. That the shared program computes what a program of its own would is
+    test_reliability's check (run_a in-process against the CLI run b, bit for bit)."""
+    from enac_jax.run.trainer import Trainer, program_key
+    cfg = runs[0]
+    key = program_key(cfg)
+    for o in ("train.seed=3", "train.updates=7", "train.checkpoint_every=4", "compare.seeds=2"):
+        assert program_key(config.load("quick", OVR + [o])) == key, o
+    for o in ("gait.speed=0.5", "enac.batch_size=4", "enac.eps_kl=1.0", "model_error.seed=3",
+              "init.seed=2", "train.learner=pi2", "train.probe=true", "push.duration=0.1",
+              "sim.solver_iterations=3", "reward.good=-0.4"):
+        assert program_key(config.load("quick", OVR + [o])) != key, o
+    a, b = Trainer(cfg), Trainer(config.load("quick", OVR + ["train.seed=5"]))
+    assert a.ep is b.ep and a.update is b.update
+    assert not (a.init_state().key == b.init_state().key).all()

@@ -12,13 +12,16 @@ statistics accumulated across episodes. The loop around it is :mod:`enac_jax.run
 """
 from __future__ import annotations
 
+import collections
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from .. import distributed
 from ..biped.episode import Episode, EpisodeStats
-from ..config import Config
+from ..config import CompareConfig, Config
 from ..learn import fuzzy, policy
 from ..learn.baselines import get_learner
 
@@ -109,10 +112,32 @@ def build_actor(cfg: Config):
     return module, theta0, unravel, apply
 
 
+# The Episode and the jitted programs of the Trainers of this process, by program_key: a second
+# Trainer of a config that differs only in what the loop reads (train.updates, train.seed,
+# train.checkpoint_every, compare.*) shares them, so resume, --init-from, eval after train or a
+# notebook re-run neither re-builds the episode nor re-traces the update (about 25 s on a CPU).
+_PROGRAMS: "collections.OrderedDict[tuple, tuple]" = collections.OrderedDict()
+_PROGRAMS_MAX = 8
+
+
+def program_key(cfg: Config) -> tuple:
+    """What fixes a Trainer's episode and its compiled programs: the config less the keys only
+    the loop and the studies read (θ0 and the first key come from ``train.seed`` as values),
+    and the devices of the mesh."""
+    t = dataclasses.replace(cfg.train, updates=1, seed=0, checkpoint_every=1)
+    base = dataclasses.replace(cfg, train=t, compare=CompareConfig())
+    return base, tuple((d.process_index, d.id) for d in jax.devices())
+
+
 class Trainer:
     def __init__(self, cfg: Config, episode: Episode | None = None):
         self.cfg = cfg
         distributed.maybe_initialize()    # multi-host (JAX_COORDINATOR_ADDRESS, …), if set
+        key = program_key(cfg) if episode is None else None
+        shared = _PROGRAMS.get(key) if key is not None else None
+        if shared is not None:
+            _PROGRAMS.move_to_end(key)
+            episode = shared[0]
         self.ep = episode if episode is not None else Episode(cfg)
         self.module, self.theta0, self.unravel, self.apply = build_actor(cfg)
         self.K = int(self.theta0.shape[0])
@@ -125,11 +150,18 @@ class Trainer:
             distributed.check_batch(self.batch, self.mesh, "enac.batch_size")
         self.learner = get_learner(cfg.train.learner)
         self.learner_cfg = learner_config(cfg, self.batch)
-        self.update = distributed.on_mesh(jax.jit(self.make_update()), self.mesh)
-        # array arguments replicated over the mesh before the call: a fresh state (single-device
-        # arrays) and the outputs of an update (on the mesh) then hit the same compiled program
-        ev = distributed.on_mesh(jax.jit(self.make_evaluate(), static_argnames=("mode", "record", "n")),
-                                 self.mesh, static_argnames=("mode", "record", "n"))
+        if shared is not None:
+            self.update, ev = shared[1:]
+        else:
+            self.update = distributed.on_mesh(jax.jit(self.make_update()), self.mesh)
+            # array arguments replicated over the mesh before the call: a fresh state (single-device
+            # arrays) and the outputs of an update (on the mesh) then hit the same compiled program
+            ev = distributed.on_mesh(jax.jit(self.make_evaluate(), static_argnames=("mode", "record", "n")),
+                                     self.mesh, static_argnames=("mode", "record", "n"))
+            if key is not None:
+                _PROGRAMS[key] = (self.ep, self.update, ev)
+                while len(_PROGRAMS) > _PROGRAMS_MAX:
+                    _PROGRAMS.popitem(last=False)
         # params and hp always arguments (defaults: the config's): one compiled evaluation for
         # every condition and every grid variant
         self.evaluate = lambda theta, key, params=None, hp=None, **kw: ev(
