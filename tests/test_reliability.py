@@ -271,12 +271,12 @@ def orchestra(tmp_path_factory, warm):
 
 
 @pytest.fixture(scope="module")
-def warm(trainer1, seed1_update):
-    """The programs every CLI run of this module executes -- the update (seed1_update compiled it)
-    and the σ = 0 trace rollout of train()'s traces_first/last -- compiled once, in this process,
-    into the persistent cache, before the CLI processes start: they then load them, instead of
-    compiling the same two programs side by side on the same cores."""
-    loop.save_traces(trainer1, trainer1.theta0, None, write=False)
+def warm(trainer1):
+    """The programs every CLI run of this module executes -- the update and the σ = 0 trace
+    rollout of train()'s traces_first/last -- compiled once (Trainer.compile, the two side by
+    side), in this process, into the persistent cache, before the CLI processes start: they then
+    load them instead of compiling the same two programs on the same two cores."""
+    trainer1.compile(trainer1.init_state())
 
 
 @pytest.fixture(scope="module")

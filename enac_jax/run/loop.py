@@ -150,6 +150,7 @@ def _train(cfg, out, tr, main, resume, init_from, progress, stop_after):
             raise ConfigError(f"{src}: --init-from θ has {src_ts.theta.shape[0]} parameters, "
                               f"this config's ACTOR has {ts.theta.shape[0]}")
         ts = tr.init_state(theta=jnp.asarray(src_ts.theta))
+    _compile(tr, ts, progress and main)
     out.mkdir(parents=True, exist_ok=True)
     metrics_path = out / "metrics.jsonl"
     start = 0
@@ -241,6 +242,17 @@ def _train(cfg, out, tr, main, resume, init_from, progress, stop_after):
         print(f"done: {int(ts.update)} updates in {time.time() - t_start:.1f} s -> {out}",
               file=sys.stderr)
     return out
+
+
+def _compile(tr: Trainer, ts, progress: bool) -> float:
+    """The update and the trace rollout compiled side by side (Trainer.compile), before anything
+    is written; with ``progress``, the seconds spent are shown while it runs."""
+    if not progress:
+        return tr.compile(ts)
+    from tqdm import tqdm
+    with tqdm(desc="compiling the update and the trace rollout", bar_format="{desc}: {elapsed}",
+              file=sys.stderr) as bar:
+        return tr.compile(ts, tick=lambda s: bar.refresh())
 
 
 def save_traces(tr: Trainer, theta, path: Path, write: bool = True):

@@ -164,9 +164,46 @@ class Trainer:
                     _PROGRAMS.popitem(last=False)
         # params and hp always arguments (defaults: the config's): one compiled evaluation for
         # every condition and every grid variant
+        self._ev = ev
         self.evaluate = lambda theta, key, params=None, hp=None, **kw: ev(
             theta, key, params=self.ep.params if params is None else params,
             hp=self.hp if hp is None else hp, **kw)
+
+    def compile(self, ts: TrainState, traces: bool = True, tick=None) -> float:
+        """Compile the update for ``ts`` (and, with ``traces``, the σ = 0 recorded rollout of
+        the nominal condition that ``train()`` writes as traces_first/last) before the first
+        call, the two side by side. Tracing and lowering are Python and run one after the other;
+        XLA's compile of one program uses one CPU core and releases the GIL, so on two cores the
+        two cold compiles take about as long as the longer one. The calls that follow run the
+        compiled programs (or load them from the persistent cache). ``tick(seconds)`` is called
+        about once a second while waiting (progress). Returns the seconds taken."""
+        import threading
+        import time
+        t0 = time.time()
+        lowered = [self.update.lower(ts)]
+        if traces:
+            lowered.append(self._ev.lower(ts.theta, jax.random.PRNGKey(0),
+                                          params=self.ep.params.nominal(), hp=self.hp,
+                                          mode="mean", record=True, n=1))
+        errors = []
+
+        def run(low):
+            try:
+                low.compile()
+            except BaseException as e:      # re-raised in the calling thread
+                errors.append(e)
+        # daemon threads: a Ctrl-C while compiling does not wait for XLA to finish
+        threads = [threading.Thread(target=run, args=(low,), daemon=True) for low in lowered]
+        for t in threads:
+            t.start()
+        for t in threads:
+            while t.is_alive():
+                t.join(1.0)
+                if tick is not None:
+                    tick(time.time() - t0)
+        if errors:
+            raise errors[0]
+        return time.time() - t0
 
     @staticmethod
     def reward_sigma(hp: Hyper):
