@@ -17,6 +17,10 @@
 #   learning    benchmarks/learning.py --max-updates 6, twice on one persistent compile cache:
 #               cold (the cache emptied first), then warm: time and rollouts until the σ = 0 RMS
 #               ZMP error is half CTC alone's -> learning_cold.json/.log, learning_warm.json/.log
+#   solvers     (not in the default) per MJX solver setting of $SOLVERS (";"-separated sets of
+#               --set overrides, "-" the config as it is; default: as is, sim.warmstart=false,
+#               sim.ls_iterations=2, sim.ls_iterations=1): bare/full env-steps/s at 16384 and CTC
+#               alone's table -> solverN.setting, solverN_throughput.json, solverN_ctc.json
 #
 # Every step also leaves device.txt (GPU name, memory and clock from nvidia-smi, date, Python,
 # XLA_FLAGS, git commit). Environment: CONFIG (default gpu: a config name or a YAML path),
@@ -89,8 +93,27 @@ for s in "${STEPS[@]}"; do
           && show "$DIR/learning_$run.json" ctc_rms_mm target_mm updates_to_target \
                rollouts_to_target first_update_s update_s_median_warm time_to_target_s
       done ;;
+    solvers)
+      # one MJX solver setting per SOLVERS item (";"-separated, each a space-separated list of
+      # --set overrides on top of CONFIG; "-" = the config as it is): bare and full env-steps/s
+      # at 16384 and CTC alone's table (hybrid form, exact model and the default mismatch), in
+      # one process per setting and one compile cache for the table
+      cache="$TMP/enac-jax-solver-cache"
+      IFS=';' read -ra SETTINGS <<< "${SOLVERS:--;sim.warmstart=false;sim.ls_iterations=2;sim.ls_iterations=1}"
+      i=0
+      for setting in "${SETTINGS[@]}"; do
+        sets=(); [ "$setting" != "-" ] && for o in $setting; do sets+=(--set "$o"); done
+        tag="solver$i"; i=$((i + 1))
+        echo "$setting" > "$DIR/$tag.setting"
+        step "solvers [$setting] throughput" "$DIR/${tag}_throughput.log" "$PY" benchmarks/throughput.py \
+          --config "$CONFIG" "${sets[@]}" --batches 16384 --variants bare,full --steps 100 \
+          --out "$DIR/${tag}_throughput.json" && grep -E '^\|' "$DIR/${tag}_throughput.log" | tail -n 2
+        step "solvers [$setting] ctc" "$DIR/${tag}_ctc.log" env JAX_COMPILATION_CACHE_DIR="$cache" \
+          "$PY" benchmarks/ctc_table.py --config "$CONFIG" "${sets[@]}" --forms hybrid \
+          --out "$DIR/${tag}_ctc.json" && grep -E '^\| hybrid' "$DIR/${tag}_ctc.log"
+      done ;;
     *)
-      echo "!! unknown step '$s' (throughput, profile, learning)"; failed=1 ;;
+      echo "!! unknown step '$s' (throughput, profile, learning, solvers)"; failed=1 ;;
   esac
 done
 echo "== done ($(date -u +%T)): $DIR"

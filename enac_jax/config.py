@@ -57,7 +57,9 @@ class SimConfig:
     timestep: float = f(0.002, lo=1e-4, hi=0.02)        # physics step [s]
     substeps: int = f(1, lo=1, hi=50)                   # physics steps per control step
     solver_iterations: int = f(2, lo=1, hi=100)
-    ls_iterations: int = f(4, lo=1, hi=100)
+    ls_iterations: int = f(4, lo=1, hi=100)         # Newton / CG line-search iterations
+    solver: Literal["newton", "cg"] = "newton"      # the constraint solver (MuJoCo opt.solver)
+    warmstart: bool = True                          # start the solver from the last step's forces
     # Joint-range constraints cost 36 extra solver rows; the reference stays inside the ranges,
     # so by default only the 32 sole-contact rows go to the solver (MJX speed).
     joint_limits: bool = False

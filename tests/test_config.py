@@ -136,3 +136,24 @@ def test_cli_bad_input_exit_2_nothing_written(tmp_path):
     r = _cli("train", "--config", "quick", "--out", str(foreign))
     assert r.returncode == 2 and "not an enac-jax run" in r.stderr
     assert sorted(p.name for p in foreign.iterdir()) == ["data.txt"]
+
+
+def test_sim_solver_options_reach_mujoco_and_mjx():
+    """sim.solver / sim.warmstart / the iteration counts set MuJoCo's options of the episode's
+    model (which the MuJoCo C baseline steps) and of its MJX copy; the defaults are the MJCF's."""
+    import mujoco
+
+    from enac_jax.biped.episode import Episode
+    m0 = Episode(config.load("quick")).mj_model
+    assert m0.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
+    assert not m0.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_WARMSTART
+    ep = Episode(config.load("quick", ["sim.solver=cg", "sim.warmstart=false",
+                                       "sim.solver_iterations=3", "sim.ls_iterations=2"]))
+    m = ep.mj_model
+    assert m.opt.solver == mujoco.mjtSolver.mjSOL_CG and (m.opt.iterations, m.opt.ls_iterations) == (3, 2)
+    assert m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_WARMSTART
+    assert int(ep.mx.opt.solver) == int(mujoco.mjtSolver.mjSOL_CG)
+    assert int(ep.mx.opt.iterations) == 3 and int(ep.mx.opt.ls_iterations) == 2
+    assert int(ep.mx.opt.disableflags) & int(mujoco.mjtDisableBit.mjDSBL_WARMSTART)
+    with pytest.raises(config.ConfigError, match=r"^sim\.solver"):
+        config.load("quick", ["sim.solver=pgs"])

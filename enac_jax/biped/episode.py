@@ -143,6 +143,10 @@ class Episode:
         m.opt.timestep = cfg.sim.timestep
         m.opt.iterations = cfg.sim.solver_iterations
         m.opt.ls_iterations = cfg.sim.ls_iterations
+        m.opt.solver = {"newton": mujoco.mjtSolver.mjSOL_NEWTON,
+                        "cg": mujoco.mjtSolver.mjSOL_CG}[cfg.sim.solver]
+        if not cfg.sim.warmstart:
+            m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_WARMSTART)
         if not cfg.sim.joint_limits:
             m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_LIMIT)
         self.mj_model = m
