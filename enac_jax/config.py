@@ -94,6 +94,29 @@ class GainsConfig:
 
 
 @dataclass(frozen=True)
+class StabiliserConfig:
+    """Balance feedback under the CTC (``controller.stabiliser: dcm``; enac_jax.biped.stabiliser).
+
+    Divergent component of motion ξ = c + ċ/ω of the linear inverted pendulum, ω = √(g/z_c) with
+    z_c = ``gait.com_height``, fed back into the desired ZMP z_d = z_ref + k (ξ − ξ_ref) + k_i ∫(ξ −
+    ξ_ref) dt (Englsberger et al. 2015, eq. 14; Kajita et al. 2010), with k = 1 + ``dcm_kp``/ω as in
+    Caron et al. 2019 (lipm_walking_controller: k_p ≈ 3–5, integral capped at 5 cm); the CoM
+    acceleration ω²(c − z_d) replaces the CTC's base-position feedback in x and y."""
+    dcm_kp: float = f(3.0, lo=0.0)                # 1/s: k = 1 + dcm_kp / ω (k > 1: ξ converges)
+    dcm_ki: float = f(1.0, lo=0.0)                # 1/s: integral gain on the DCM error
+    integral_max: float = f(0.05, lo=0.0)         # m: |k_i ∫(ξ − ξ_ref)| per axis (Caron 2019: 5 cm)
+    integral_leak: float = f(0.2, lo=0.0)         # 1/s: the integral decays at this rate (anti wind-up)
+    zmp_max: float = f(0.04, lo=0.0)              # m: |z_d − z_ref| per axis (about a sole's half-width)
+    # trunk (base) roll/pitch feedback on top of the CTC's base PD: extra natural frequency [rad/s]
+    # of the base rotation rows (0: the CTC's gains.base_wn alone)
+    base_rot_wn: float = f(0.0, lo=0.0)
+    # swing-foot levelling: the swing leg's ankle roll/pitch accelerations get a PD [rad/s] on the
+    # sole's tilt in the world (the reference soles are flat), so a base tilt does not tilt the
+    # landing foot (0: off)
+    swing_level_wn: float = f(0.0, lo=0.0)
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     form: Literal["projected", "paper", "hybrid"] = "hybrid"
     gains: GainsConfig = field(default_factory=GainsConfig)
@@ -107,6 +130,10 @@ class ControllerConfig:
     # contacts "stance": the projected rows in closed form (one 6×6 solve, controller.stance_torque)
     # instead of the general projector (42×42 projector, 36×36 solve); same τ, kept for benchmarks
     closed_form: bool = True
+    # balance feedback under the CTC: "none" (the paper's CTC: the reference played open loop
+    # through joint and base PD) or "dcm" (capture-point feedback, StabiliserConfig)
+    stabiliser: Literal["none", "dcm"] = "none"
+    dcm: StabiliserConfig = field(default_factory=StabiliserConfig)
 
 
 @dataclass(frozen=True)

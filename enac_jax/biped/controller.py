@@ -172,7 +172,7 @@ def stance_torque(spec: RobotSpec, mx, d, b, stance: int):
 
 def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0, in_contact,
                     form: str = "projected", ridge: float = 1e-6, contact_eps: float = 1e-9,
-                    double_support=False, stance: int | None = None):
+                    double_support=False, stance: int | None = None, da=None):
     """P1 (nu,) in actuator order, before the torque limits. ``d``: fresh kinematics.
 
     stance: a static sole index when exactly that sole is the rigid contact of the projected
@@ -180,8 +180,13 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
     the general weighted projector (``in_contact`` is then ignored for those rows). A traced
     integer array (a multi-step window, the stance sole alternating) evaluates the closed form
     for both soles and selects.
+
+    da: an acceleration correction (nv,) added to a* (the balance feedback of
+    :mod:`enac_jax.biped.stabiliser`); None: a* alone.
     """
     a = desired_acceleration(spec, gains, d.qpos, d.qvel, q0, dq0, ddq0)
+    if da is not None:
+        a = a + da
     b, _ = estimated_rne(mx_hat, d, a)
     dof = jnp.asarray(spec.joint_dof)
     paper = (b - d.qfrc_constraint)[dof]

@@ -35,6 +35,7 @@ from mujoco import mjx
 
 from . import controller as ctl
 from .. import distributed
+from . import stabiliser as stab
 from . import zmp
 from ..config import Config, ConfigError, resolve_path
 from .gait import build_reference
@@ -50,6 +51,7 @@ class EnvState:
     r: jax.Array          # last reward (the SAM's r̂)
     done: jax.Array       # episode over (fell or non-finite)
     fell: jax.Array
+    dcm_int: jax.Array    # (2,) the stabiliser's DCM integral ∫(ξ − ξ_ref) dt (zero without one)
 
 
 @struct.dataclass
@@ -91,7 +93,8 @@ class EnvParams:
 
     Reference tables over the window's H control samples: ``q0`` (H, nq), ``dq0``, ``ddq0``
     (H, nv), nominal sole forces ``F0`` (H, 8), planned contacts ``contact`` (H, 2), gait phase
-    ``phase`` (H,) (1 = double support), stance sole ``stance`` (H,) (0 right, 1 left);
+    ``phase`` (H,) (1 = double support), stance sole ``stance`` (H,) (0 right, 1 left), the
+    planned centre of mass ``com_ref`` and its velocity ``com_vel_ref`` (H, 3) (the stabiliser's);
     ``sole_z0``: the height the first stance sole starts at (plan minus the static penetration).
     Controller: ``kp``, ``kv`` (nv,), ``torque_limit`` (nu,). Model error: ``hat``, the estimated
     model's inertial parameters. Initial state: ``init_dev`` = (Δq, Δq̇) of the leg joints,
@@ -106,6 +109,8 @@ class EnvParams:
     contact: jax.Array
     phase: jax.Array
     stance: jax.Array
+    com_ref: jax.Array
+    com_vel_ref: jax.Array
     sole_z0: jax.Array
     kp: jax.Array
     kv: jax.Array
@@ -180,6 +185,11 @@ class Episode:
         st_k = np.full(r.horizon, self.stance) if st_k is None else np.asarray(st_k)
         self.dynamic_stance = bool(np.any(st_k != self.stance))
         self._weight = float(self.spec.mass * 9.81)
+        if cfg.controller.stabiliser == "dcm":
+            self._dcm_idx = stab.dcm_indices(m, self.spec)
+            self._omega = float(np.sqrt(stab.G / cfg.gait.com_height))
+        com_ref = np.asarray(r.com, np.float64)
+        com_vel_ref = np.gradient(com_ref, r.dt, axis=0) if r.horizon > 1 else np.zeros_like(com_ref)
         self._d0 = mjx.make_data(self.mx, device=dev)
         f32 = jnp.float32
         rng = np.random.default_rng(cfg.init.seed)
@@ -190,6 +200,7 @@ class Episode:
             q0=jnp.asarray(r.q0, f32), dq0=jnp.asarray(r.dq0, f32), ddq0=jnp.asarray(r.ddq0, f32),
             F0=jnp.asarray(r.F0.reshape(r.horizon, 8), f32), contact=jnp.asarray(r.contact, f32),
             phase=jnp.asarray(r.phase, jnp.int32), stance=jnp.asarray(st_k, jnp.int32),
+            com_ref=jnp.asarray(com_ref, f32), com_vel_ref=jnp.asarray(com_vel_ref, f32),
             sole_z0=jnp.asarray(float(r.feet[0, self.stance, 2]) - cfg.init.sole_penetration, f32),
             kp=jnp.asarray(self.gains.kp, f32), kv=jnp.asarray(self.gains.kv, f32),
             torque_limit=jnp.asarray(np.where(np.isfinite(sp.torque_limit), sp.torque_limit, 1e9)
@@ -283,7 +294,7 @@ class Episode:
         z = jnp.zeros((), jnp.float32)
         return EnvState(d=d, k=jnp.zeros((), jnp.int32), F=params.F0[0].reshape(2, 4),
                         dzmp=jnp.zeros(2, jnp.float32), r=z, done=jnp.zeros((), bool),
-                        fell=jnp.zeros((), bool))
+                        fell=jnp.zeros((), bool), dcm_int=jnp.zeros(2, jnp.float32))
 
     # ------------------------------------------------------------------ step
     def _fallen(self, d):
@@ -317,10 +328,18 @@ class Episode:
         else:
             in_contact = loaded.astype(jnp.float32)
         gains = ctl.Gains(kp=p.kp, kv=p.kv)
-        p1 = ctl.computed_torque(sp, gains, mx, p.hat.apply(mx), d, p.q0[k], p.dq0[k], p.ddq0[k],
+        mx_hat = p.hat.apply(mx)
+        da, dcm_int, diag = None, s.dcm_int, {}
+        if cc.stabiliser == "dcm":
+            da, dcm_int, diag = stab.stabiliser_acceleration(
+                cc.dcm, self._dcm_idx, self._omega, self.cfg.gait.control_dt, mx_hat, d,
+                p.q0[k], p.dq0[k], p.kp, p.kv, ctl.position_error(sp, d.qpos, p.q0[k]),
+                p.com_ref[k], p.com_vel_ref[k], s.dcm_int, 1 - sk, p.phase[k] == 0)
+        p1 = ctl.computed_torque(sp, gains, mx, mx_hat, d, p.q0[k], p.dq0[k], p.ddq0[k],
                                  in_contact, form=cc.form, contact_eps=cc.contact_eps,
                                  double_support=p.phase[k] == 1,
-                                 stance=sk if cc.contacts == "stance" and cc.closed_form else None)
+                                 stance=sk if cc.contacts == "stance" and cc.closed_form else None,
+                                 da=da)
         tau = p1.at[jnp.asarray(sp.comp_index)].add(u)
         tau = jnp.clip(tau, -p.torque_limit, p.torque_limit)
         on = (s.k >= p.push_window[0]) & (s.k < p.push_window[1])
@@ -359,11 +378,13 @@ class Episode:
             # the reference ZMP dzmp is measured against (CoP of F0 on those points, world xy)
             qpos=q, sole_pts=zmp.sole_points_world(sp, d),
             zmp_ref=zmp.center_of_pressure(p.F0[k], pts)[0],
+            cop=cop, **diag,
         )
         ns = EnvState(d=new_d, k=s.k + 1,
                       F=jnp.where(live, F, s.F), dzmp=jnp.where(live, dz, s.dzmp),
                       r=jnp.where(live, r, s.r), done=s.done | fell_now,
-                      fell=s.fell | (fell_now & ~s.done))
+                      fell=s.fell | (fell_now & ~s.done),
+                      dcm_int=jnp.where(live, dcm_int, s.dcm_int))
         return ns, out
 
     # ------------------------------------------------------------------ rollout

@@ -1,0 +1,82 @@
+"""Multi-step walking window under CTC with ``controller.stabiliser`` none vs dcm.
+
+    python benchmarks/walk_stabiliser.py --steps 10 --stabiliser none dcm [--seeds 0 1 2] [--set K=V ...]
+
+For each stabiliser and model-error seed: one ``gait.window_steps = N`` episode (CTC alone, u = 0)
+from the config's initial deviation; prints one JSON line per episode: fell, the steps completed
+(the steps whose end the episode reached), base roll / pitch error (max |.|, rad), combined-CoP
+ZMP RMS (the episode metric of :func:`enac_jax.biped.episode.summarize`).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+import jax
+import numpy as np
+
+from enac_jax import config
+from enac_jax.biped import episode as env
+
+
+def run(cfg, seed, reference=None, dump=None):
+    R = dataclasses.replace
+    cfg = R(cfg, model_error=R(cfg.model_error, seed=seed))
+    ep = env.Episode(cfg, reference=reference)
+    f = jax.jit(lambda key: ep.rollout(ep.params.nominal(), key, lambda dx, dy: -(dx ** 2 + dy ** 2),
+                                       mode="ctc", record=True))
+    t0 = time.time()
+    psi, R_, st, fell, traj = jax.device_get(f(jax.random.PRNGKey(0)))
+    wall = time.time() - t0
+    if dump:
+        keys = [k for k in ("com", "com_vel", "dcm_dz", "cop", "zmp_ref", "base_err", "live", "F")
+                if k in traj]
+        np.savez(f"{dump}/{cfg.controller.stabiliser}_{seed}.npz", com_ref=np.asarray(ep.ref.com),
+                 phase=ep.ref.phase, stance=ep.ref.stance, **{k: np.asarray(traj[k]) for k in keys})
+    s = env.summarize(st, np.asarray(fell), ep.horizon)
+    live = np.asarray(traj["live"])
+    n_live = int(live.sum())
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(ep.ref.stance) != 0) + 1, [ep.horizon]])
+    done_steps = int(np.sum(starts[1:] <= n_live))
+    be = np.asarray(traj["base_err"])[live]
+    return ep, dict(seed=seed, stabiliser=cfg.controller.stabiliser, steps=len(starts) - 1,
+                    fell=bool(fell), steps_completed=done_steps,
+                    fell_at_s=round(n_live * cfg.gait.control_dt, 3) if bool(fell) else None,
+                    roll_max=float(np.abs(be[:, 3]).max()), pitch_max=float(np.abs(be[:, 4]).max()),
+                    pos_xy_max_mm=float(np.abs(be[:, :2]).max() * 1e3),
+                    roll_by_step=[round(float(np.abs(np.asarray(traj["base_err"])[a:min(b, n_live), 3]).max()), 3)
+                                  for a, b in zip(starts[:-1], starts[1:]) if a < n_live],
+                    zmp_rms_mm=round(s["zmp_rms_mm"], 1), zmp_rms_x_mm=round(s["zmp_rms_x_mm"], 1),
+                    zmp_rms_y_mm=round(s["zmp_rms_y_mm"], 1), wall_s=round(wall, 1))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--config", default="quick")
+    ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--stabiliser", nargs="*", default=["none", "dcm"])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--variant", action="append", default=[],
+                    help="comma-separated KEY=V overrides, one variant per flag (each with dcm)")
+    ap.add_argument("--dump", default=None, help="folder for per-step records (.npz)")
+    a = ap.parse_args()
+    base = config.load(a.config, a.set + [f"gait.window_steps={a.steps}",
+                                          f"gait.n_steps={3 + a.steps + 2}"])
+    ref = None
+    runs = [(stab, []) for stab in a.stabiliser] + [("dcm", v.split(",")) for v in a.variant]
+    for stab, ov in runs:
+        cfg = config.load(a.config, a.set + ov + [f"gait.window_steps={a.steps}",
+                                                  f"gait.n_steps={3 + a.steps + 2}"])
+        cfg = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, stabiliser=stab))
+        for seed in a.seeds:
+            ep, row = run(cfg, seed, ref, a.dump)
+            ref = ep.ref
+            row["overrides"] = ov
+            print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,127 @@
+"""Balance feedback under the computed-torque controller (``controller.stabiliser: dcm``).
+
+The CTC of :mod:`enac_jax.biped.controller` plays the reference open loop through joint and base
+PD; this module adds, as an acceleration correction Δa (nv,) to its a*, three feedback laws:
+
+* **DCM / capture-point feedback** (Englsberger, Ott & Albu-Schäffer 2015, eq. 14 and §IV;
+  Kajita et al. 2010; the gains of Caron et al. 2019, ``lipm_walking_controller``). With the
+  linear inverted pendulum ω = √(g / z_c) and the divergent component of motion ξ = c + ċ/ω,
+  the desired ZMP is
+
+      z_d = z_ref + k (ξ − ξ_ref) + k_i ∫(ξ − ξ_ref) dt,      k = 1 + k_p / ω,
+
+  the integral leaky and capped (Caron: 5 cm), z_d − z_ref capped at ``zmp_max``; the CoM
+  acceleration the pendulum then has, c̈_d = c̈_ref + ω² ((c − c_ref) − (z_d − z_ref)), replaces
+  the CTC's base-position PD in x and y (the base carries the CoM task: in the stance rows of the
+  inverse dynamics the base acceleration sets the contact wrench). The DCM error then decays as
+  ė_ξ = −k_p e_ξ and the CoM follows it (ė_c = ω (e_ξ − e_c)). c and ċ are those of the
+  *estimated* model (its link masses and CoM offsets on the measured kinematics): the controller
+  knows no other model; the integral takes up the offset against the reference's CoM.
+* **trunk orientation feedback**: an extra PD (``base_rot_wn``) on the base roll and pitch rows
+  (a stiffer posture task, as the torso orientation task of Caron et al. 2019).
+* **swing-foot levelling** (``swing_level_wn``): in single support the swing leg's ankle pitch and
+  roll track a flat sole in the world instead of their joint references, so that a base tilt does
+  not tilt the landing foot (Kajita et al. 2010 keep the swing foot's world orientation; the
+  ankle joints rotate only the foot, so the tilt error projected on an ankle axis is the angle
+  that joint must turn).
+
+With ``stabiliser: none`` none of this is traced: the episode's program is the paper's CTC.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+
+G = 9.81
+
+
+@struct.dataclass
+class DcmIndices:
+    """Static indices the stabiliser reads (built once from the model)."""
+    ankle_dof: jnp.ndarray      # (2, 2) dof address of (ankle_pitch, ankle_roll), FEET order
+    ankle_jnt: jnp.ndarray      # (2, 2) joint ids (for xaxis)
+    foot_body: jnp.ndarray      # (2,)
+
+
+def dcm_indices(m: mujoco.MjModel, spec) -> DcmIndices:
+    dof, jnt = [], []
+    for side in ("right", "left"):
+        jd, jj = [], []
+        for name in ("ankle_pitch", "ankle_roll"):
+            j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{side}_{name}")
+            jj.append(j)
+            jd.append(int(m.jnt_dofadr[j]))
+        dof.append(jd)
+        jnt.append(jj)
+    return DcmIndices(ankle_dof=jnp.asarray(np.array(dof)), ankle_jnt=jnp.asarray(np.array(jnt)),
+                      foot_body=jnp.asarray(np.asarray(spec.foot_bodies)))
+
+
+def estimated_com(mx_hat, d):
+    """CoM position and velocity (3,), (3,) of the estimated model on the measured kinematics.
+
+    Each link's CoM x̂_i = x_i + R_i p̂_i (its estimated offset p̂_i); its velocity from MJX's
+    ``cvel`` (angular, linear at the tree's subtree CoM, world axes): v_i = v + ω × (x̂_i − o).
+    """
+    mass = mx_hat.body_mass
+    xipos = d.xpos + jnp.einsum("bij,bj->bi", d.xmat, mx_hat.body_ipos)
+    o = d.subtree_com[np.asarray(mx_hat.body_rootid)]
+    v = d.cvel[:, 3:] + jnp.cross(d.cvel[:, :3], xipos - o)
+    M = jnp.sum(mass)
+    return (mass @ xipos) / M, (mass @ v) / M
+
+
+def dcm_correction(sc, omega, dt, c, cd, c_ref, cd_ref, integ):
+    """(Δc̈ (2,), new integral (2,), Δz (2,)): the CoM-acceleration correction of the DCM law
+    (module docstring) in x, y, its integral state ∫(ξ − ξ_ref) dt and z_d − z_ref."""
+    e_xi = (c + cd / omega) - (c_ref + cd_ref / omega)
+    k = 1.0 + sc.dcm_kp / omega
+    integ = integ * (1.0 - sc.integral_leak * dt) + e_xi * dt
+    if sc.dcm_ki > 0:
+        cap = sc.integral_max / sc.dcm_ki
+        integ = jnp.clip(integ, -cap, cap)
+    dz = jnp.clip(k * e_xi + sc.dcm_ki * integ, -sc.zmp_max, sc.zmp_max)
+    ddc = omega ** 2 * ((c - c_ref) - dz)
+    return ddc, integ, dz
+
+
+def _rotation_pd(wn, e, w):
+    return wn ** 2 * e - 2.0 * wn * w
+
+
+def stabiliser_acceleration(sc, idx: DcmIndices, omega, dt, mx_hat, d, q0, dq0, kp, kv, pos_err,
+                            c_ref, cd_ref, integ, swing, single_support):
+    """Δa (nv,) added to the CTC's a*, the new DCM integral and a dict of diagnostics (the
+    estimated CoM ``com``, its velocity ``com_vel``, z_d − z_ref ``dcm_dz``); see the module
+    docstring.
+
+    pos_err: q0 ⊖ q (controller.position_error); kp, kv: the CTC's gains (nv,); swing: the swing
+    sole's index (traced or static); single_support: bool (the swing levelling acts only then).
+    """
+    nv = d.qvel.shape[0]
+    c, cd = estimated_com(mx_hat, d)
+    ddc, integ, dz = dcm_correction(sc, omega, dt, c[:2], cd[:2], c_ref[:2], cd_ref[:2], integ)
+    da = jnp.zeros(nv, d.qvel.dtype)
+    # the CoM task replaces the base-position PD in x, y
+    base_pd = kp[:2] * pos_err[:2] + kv[:2] * (dq0[:2] - d.qvel[:2])
+    da = da.at[:2].set(ddc - base_pd)
+    if sc.base_rot_wn > 0:
+        da = da.at[3:5].add(_rotation_pd(sc.base_rot_wn, pos_err[3:5], d.qvel[3:5] - dq0[3:5]))
+    if sc.swing_level_wn > 0:
+        foot = idx.foot_body[swing]
+        z = d.xmat[foot][:, 2]                                 # sole normal, world
+        tilt = jnp.cross(z, jnp.array([0.0, 0.0, 1.0], z.dtype))   # rotation taking it upright
+        w = d.cvel[foot, :3]
+        w_tilt = w - z * jnp.dot(w, z)                          # the tilting part of its rate
+        dof = idx.ankle_dof[swing]                              # (2,)
+        axes = d.xaxis[idx.ankle_jnt[swing]]                    # (2, 3) world axes
+        target = _rotation_pd(sc.swing_level_wn, axes @ tilt, axes @ w_tilt)
+        joint_pd = kp[dof] * pos_err[dof] + kv[dof] * (dq0[dof] - d.qvel[dof])
+        da = da.at[dof].add(jnp.where(single_support, target - joint_pd, 0.0))
+    return da, integ, dict(com=c, com_vel=cd, dcm_dz=dz)
+
+
+__all__ = ["DcmIndices", "dcm_indices", "estimated_com", "dcm_correction",
+           "stabiliser_acceleration"]
