@@ -21,14 +21,23 @@ from enac_jax import config
 from enac_jax.biped import episode as env
 
 
-def run(cfg, seed, reference=None, dump=None):
+def program(cfg, reference=None):
+    """The episode of ``cfg`` and its jitted CTC rollout (the condition an argument: one compile
+    for all seeds)."""
+    ep = env.Episode(cfg, reference=reference)
+    f = jax.jit(lambda p, key: ep.rollout(p, key, lambda dx, dy: -(dx ** 2 + dy ** 2),
+                                          mode="ctc", record=True))
+    return ep, f
+
+
+def run(cfg, seed, ep, f, dump=None, init="fixed"):
     R = dataclasses.replace
     cfg = R(cfg, model_error=R(cfg.model_error, seed=seed))
-    ep = env.Episode(cfg, reference=reference)
-    f = jax.jit(lambda key: ep.rollout(ep.params.nominal(), key, lambda dx, dy: -(dx ** 2 + dy ** 2),
-                                       mode="ctc", record=True))
+    p = ep.condition(model_error=cfg.model_error).nominal()
+    if init == "random":       # the seed's own draw of the initial deviation (±init.joint_dev)
+        p = p.replace(init_random=jax.numpy.ones((), bool))
     t0 = time.time()
-    psi, R_, st, fell, traj = jax.device_get(f(jax.random.PRNGKey(0)))
+    psi, R_, st, fell, traj = jax.device_get(f(p, jax.random.PRNGKey(seed)))
     wall = time.time() - t0
     if dump:
         keys = [k for k in ("com", "com_vel", "dcm_dz", "cop", "zmp_ref", "base_err", "live", "F")
@@ -41,7 +50,7 @@ def run(cfg, seed, reference=None, dump=None):
     starts = np.concatenate([[0], np.flatnonzero(np.diff(ep.ref.stance) != 0) + 1, [ep.horizon]])
     done_steps = int(np.sum(starts[1:] <= n_live))
     be = np.asarray(traj["base_err"])[live]
-    return ep, dict(seed=seed, stabiliser=cfg.controller.stabiliser, steps=len(starts) - 1,
+    return dict(seed=seed, init=init, stabiliser=cfg.controller.stabiliser, steps=len(starts) - 1,
                     fell=bool(fell), steps_completed=done_steps,
                     fell_at_s=round(n_live * cfg.gait.control_dt, 3) if bool(fell) else None,
                     roll_max=float(np.abs(be[:, 3]).max()), pitch_max=float(np.abs(be[:, 4]).max()),
@@ -61,6 +70,8 @@ def main():
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--variant", action="append", default=[],
                     help="comma-separated KEY=V overrides, one variant per flag (each with dcm)")
+    ap.add_argument("--init", choices=["fixed", "random"], default="fixed",
+                    help="fixed: the config's initial deviation; random: drawn per seed")
     ap.add_argument("--dump", default=None, help="folder for per-step records (.npz)")
     a = ap.parse_args()
     base = config.load(a.config, a.set + [f"gait.window_steps={a.steps}",
@@ -71,9 +82,10 @@ def main():
         cfg = config.load(a.config, a.set + ov + [f"gait.window_steps={a.steps}",
                                                   f"gait.n_steps={3 + a.steps + 2}"])
         cfg = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, stabiliser=stab))
+        ep, f = program(cfg, ref)
+        ref = ep.ref
         for seed in a.seeds:
-            ep, row = run(cfg, seed, ref, a.dump)
-            ref = ep.ref
+            row = run(cfg, seed, ep, f, a.dump, a.init)
             row["overrides"] = ov
             print(json.dumps(row), flush=True)
 

@@ -1,0 +1,131 @@
+"""The balance stabiliser (controller.stabiliser: dcm): the DCM law on the linear inverted
+pendulum, its caps, the estimated model's CoM against MuJoCo C, the config keys, and that
+``stabiliser: none`` traces none of it. No episode compile (the 10-step walk is measured by
+benchmarks/walk_stabiliser.py)."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from enac_jax import config
+from enac_jax.biped import controller as ctl
+from enac_jax.biped import robot
+from enac_jax.biped import stabiliser as stab
+
+
+def _lipm(sc, e0, v0, T=3.0, dt=0.002, omega=np.sqrt(9.81 / 0.48), ref_err=0.0):
+    """CoM error e, ė of a linear inverted pendulum c̈ = ω²(c − z) whose ZMP follows the law's
+    z_d exactly (the reference is an equilibrium, so errors are absolute); ``ref_err``: a constant
+    offset of the measured CoM (a model error the integral must absorb)."""
+    e, v, integ = np.array([e0]), np.array([v0]), np.zeros(1)
+    out = []
+    for _ in range(int(T / dt)):
+        ddc, integ, dz = stab.dcm_correction(sc, omega, dt, e + ref_err, v, np.zeros(1), np.zeros(1),
+                                             integ)
+        a = omega ** 2 * (e - dz)                  # the pendulum under the ZMP z_d
+        assert np.allclose(ddc, omega ** 2 * (e + ref_err - dz))
+        v = v + a * dt
+        e = e + v * dt
+        out.append((float(e[0]), float(v[0]), float(dz[0]), float(integ[0])))
+    return np.array(out)
+
+
+def test_dcm_error_decays_at_kp():
+    sc = config.StabiliserConfig(dcm_kp=4.0, dcm_ki=0.0, zmp_max=1.0)
+    omega = np.sqrt(9.81 / 0.48)
+    tr = _lipm(sc, 0.01, 0.05)
+    xi = tr[:, 0] + tr[:, 1] / omega
+    t = 0.5
+    i = int(t / 0.002)
+    assert xi[i] / (0.01 + 0.05 / omega) == pytest.approx(np.exp(-4.0 * (t + 0.002)), rel=0.03)
+    assert abs(tr[-1, 0]) < 1e-4 and abs(tr[-1, 1]) < 1e-3
+    # without feedback (k = 1) the same error diverges
+    assert abs(_lipm(config.StabiliserConfig(dcm_kp=0.0, dcm_ki=0.0), 0.0, 0.01, T=1.0)[-1, 0]) > 0.02
+
+
+def test_caps():
+    sc = config.StabiliserConfig(dcm_kp=20.0, dcm_ki=2.0, integral_max=0.01, zmp_max=0.03,
+                                 integral_leak=0.0)
+    _, integ, dz = stab.dcm_correction(sc, 4.5, 0.002, jnp.array([0.5, -0.5]), jnp.zeros(2),
+                                       jnp.zeros(2), jnp.zeros(2), jnp.array([10.0, -10.0]))
+    np.testing.assert_allclose(np.asarray(dz), [0.03, -0.03], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(integ) * sc.dcm_ki, [0.01, -0.01], rtol=1e-5)
+
+
+def test_integral_takes_up_a_measurement_offset():
+    """A constant CoM measurement offset b: with the integral the measured DCM error vanishes
+    (the true CoM settles at −b); the proportional law alone leaves −k b / (k − 1)."""
+    sc = config.StabiliserConfig(dcm_kp=4.0, dcm_ki=1.0, zmp_max=1.0, integral_leak=0.0,
+                                 integral_max=1.0)
+    tr = _lipm(sc, 0.0, 0.0, T=8.0, ref_err=0.005)
+    assert np.all(np.isfinite(tr)) and abs(tr[-1, 1]) < 1e-3 and abs(tr[-1, 0] + 0.005) < 1e-3
+
+
+def test_estimated_com_matches_mujoco():
+    """CoM and CoM velocity of the estimated model (its masses and CoM offsets) on MJX's
+    kinematics equal MuJoCo C's subtree CoM / subtree linear velocity of the estimated model."""
+    from mujoco import mjx
+    m = robot.load_model(config.resource_path("models/mexone/scene.xml"))
+    spec = robot.robot_spec(m)
+    hat = ctl.estimated_inertia(m, 0.1, 0.1, 0.1, seed=5)
+    rng = np.random.default_rng(0)
+    d = mujoco.MjData(m)
+    d.qpos[:] = m.qpos0
+    d.qpos[:3] = [0.1, -0.2, 0.5]
+    d.qpos[7:] += rng.uniform(-0.3, 0.3, m.nq - 7)
+    d.qvel[:] = rng.uniform(-1, 1, m.nv)
+    mh = hat.to_mujoco(m)
+    dh = mujoco.MjData(mh)
+    dh.qpos[:], dh.qvel[:] = d.qpos, d.qvel
+    mujoco.mj_forward(mh, dh)
+    mujoco.mj_subtreeVel(mh, dh)
+    root = int(spec.base_body)
+    mx = mjx.put_model(m)
+
+    @jax.jit
+    def f(qpos, qvel):
+        dx = mjx.make_data(mx).replace(qpos=qpos, qvel=qvel)
+        dx = mjx.fwd_velocity(mx, mjx.fwd_position(mx, dx))
+        return stab.estimated_com(hat.apply(mx), dx)
+
+    c, cd = f(jnp.asarray(d.qpos, jnp.float32), jnp.asarray(d.qvel, jnp.float32))
+    np.testing.assert_allclose(np.asarray(c), dh.subtree_com[root], atol=2e-5)
+    np.testing.assert_allclose(np.asarray(cd), dh.subtree_linvel[root], atol=5e-4)
+
+
+def test_config_keys():
+    cfg = config.load("quick")
+    assert cfg.controller.stabiliser == "none"          # the paper's CTC is the default
+    c = config.load("quick", ["controller.stabiliser=dcm", "controller.dcm.dcm_kp=5"])
+    assert c.controller.stabiliser == "dcm" and c.controller.dcm.dcm_kp == 5.0
+    with pytest.raises(config.ConfigError, match=r"^controller\.stabiliser: 'lqr' is not one of"):
+        config.load("quick", ["controller.stabiliser=lqr"])
+    with pytest.raises(config.ConfigError, match=r"^controller\.dcm\.dcm_kp: .*out of range"):
+        config.load("quick", ["controller.dcm.dcm_kp=-1"])
+    with pytest.raises(config.ConfigError, match=r"^controller\.dcm\.bogus: unknown key"):
+        config.load("quick", ["controller.dcm.bogus=1"])
+
+
+def test_none_traces_no_stabiliser():
+    """With stabiliser none the step's program does not depend on the dcm gains, and the dcm
+    program differs (the law is traced only when chosen). Jaxprs only, no compile."""
+    from enac_jax.biped import episode as env
+    cfg = config.load("quick")
+    ep = env.Episode(cfg)
+    R = dataclasses.replace
+
+    def program(c):
+        e = env.Episode(c, reference=ep.ref)
+        s0 = e.reset(e.params, jax.random.PRNGKey(0))
+        return str(jax.make_jaxpr(lambda p, s: e.step(p, s, jnp.zeros(6), lambda x, y: -x * x)[0])(
+            e.params, s0))
+
+    other = R(cfg, controller=R(cfg.controller, dcm=R(cfg.controller.dcm, dcm_kp=9.0,
+                                                       base_rot_wn=3.0, swing_level_wn=7.0)))
+    base = program(cfg)
+    assert program(other) == base
+    dcm = R(other, controller=R(other.controller, stabiliser="dcm"))
+    assert program(dcm) != base
