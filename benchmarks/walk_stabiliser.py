@@ -69,7 +69,8 @@ def main():
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--variant", action="append", default=[],
-                    help="comma-separated KEY=V overrides, one variant per flag (each with dcm)")
+                    help="comma-separated KEY=V overrides, one variant per flag (dcm unless it "
+                         "sets controller.stabiliser)")
     ap.add_argument("--init", choices=["fixed", "random"], default="fixed",
                     help="fixed: the config's initial deviation; random: drawn per seed")
     ap.add_argument("--dump", default=None, help="folder for per-step records (.npz)")
@@ -77,11 +78,12 @@ def main():
     base = config.load(a.config, a.set + [f"gait.window_steps={a.steps}",
                                           f"gait.n_steps={3 + a.steps + 2}"])
     ref = None
-    runs = [(stab, []) for stab in a.stabiliser] + [("dcm", v.split(",")) for v in a.variant]
-    for stab, ov in runs:
+    # a variant is dcm unless its overrides say otherwise
+    runs = ([[f"controller.stabiliser={stab}"] for stab in a.stabiliser]
+            + [["controller.stabiliser=dcm"] + v.split(",") for v in a.variant])
+    for ov in runs:
         cfg = config.load(a.config, a.set + ov + [f"gait.window_steps={a.steps}",
                                                   f"gait.n_steps={3 + a.steps + 2}"])
-        cfg = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, stabiliser=stab))
         ep, f = program(cfg, ref)
         ref = ep.ref
         for seed in a.seeds:

@@ -102,18 +102,18 @@ class StabiliserConfig:
     ξ_ref) dt (Englsberger et al. 2015, eq. 14; Kajita et al. 2010), with k = 1 + ``dcm_kp``/ω as in
     Caron et al. 2019 (lipm_walking_controller: k_p ≈ 3–5, integral capped at 5 cm); the CoM
     acceleration ω²(c − z_d) replaces the CTC's base-position feedback in x and y."""
-    dcm_kp: float = f(3.0, lo=0.0)                # 1/s: k = 1 + dcm_kp / ω (k > 1: ξ converges)
+    dcm_kp: float = f(20.0, lo=0.0)               # 1/s: k = 1 + dcm_kp / ω (k > 1: ξ converges)
     dcm_ki: float = f(1.0, lo=0.0)                # 1/s: integral gain on the DCM error
     integral_max: float = f(0.05, lo=0.0)         # m: |k_i ∫(ξ − ξ_ref)| per axis (Caron 2019: 5 cm)
     integral_leak: float = f(0.2, lo=0.0)         # 1/s: the integral decays at this rate (anti wind-up)
-    zmp_max: float = f(0.04, lo=0.0)              # m: |z_d − z_ref| per axis (about a sole's half-width)
+    zmp_max: float = f(0.2, lo=0.0)               # m: |z_d − z_ref| per axis
     # trunk (base) roll/pitch feedback on top of the CTC's base PD: extra natural frequency [rad/s]
     # of the base rotation rows (0: the CTC's gains.base_wn alone)
-    base_rot_wn: float = f(0.0, lo=0.0)
+    base_rot_wn: float = f(15.0, lo=0.0)
     # swing-foot levelling: the swing leg's ankle roll/pitch accelerations get a PD [rad/s] on the
     # sole's tilt in the world (the reference soles are flat), so a base tilt does not tilt the
     # landing foot (0: off)
-    swing_level_wn: float = f(0.0, lo=0.0)
+    swing_level_wn: float = f(30.0, lo=0.0)
 
 
 @dataclass(frozen=True)
