@@ -1,11 +1,15 @@
 """Multi-step walking window under CTC with ``controller.stabiliser`` none vs dcm.
 
-    python benchmarks/walk_stabiliser.py --steps 10 --stabiliser none dcm [--seeds 0 1 2] [--set K=V ...]
+    python benchmarks/walk_stabiliser.py --steps 20 --stabiliser none dcm [--seeds 0 1 2]
+        [--init fixed|random] [--set K=V ...] [--variant K=V,K=V ...] [--dump DIR]
 
-For each stabiliser and model-error seed: one ``gait.window_steps = N`` episode (CTC alone, u = 0)
-from the config's initial deviation; prints one JSON line per episode: fell, the steps completed
-(the steps whose end the episode reached), base roll / pitch error (max |.|, rad), combined-CoP
-ZMP RMS (the episode metric of :func:`enac_jax.biped.episode.summarize`).
+For each stabiliser (and each ``--variant``: a dcm config with its overrides, unless they set
+``controller.stabiliser``) and model-error seed (``model_error.seed``): one ``gait.window_steps =
+N`` episode (CTC alone, u = 0) from the config's initial deviation (``--init random``: drawn per
+seed, ±init.joint_dev / ±init.vel_dev); one compiled program per config. Prints one JSON line
+per episode: fell, the steps completed (the steps whose end the episode reached), the base roll /
+pitch error (max |.| [rad], overall and per step), the combined-CoP ZMP RMS over the steps walked
+(the episode metric of :func:`enac_jax.biped.episode.summarize`).
 """
 from __future__ import annotations
 
@@ -30,7 +34,7 @@ def program(cfg, reference=None):
     return ep, f
 
 
-def run(cfg, seed, ep, f, dump=None, init="fixed"):
+def run(cfg, seed, ep, f, dump=None, init="fixed", tag=""):
     R = dataclasses.replace
     cfg = R(cfg, model_error=R(cfg.model_error, seed=seed))
     p = ep.condition(model_error=cfg.model_error).nominal()
@@ -42,7 +46,7 @@ def run(cfg, seed, ep, f, dump=None, init="fixed"):
     if dump:
         keys = [k for k in ("com", "com_vel", "dcm_dz", "cop", "zmp_ref", "base_err", "live", "F")
                 if k in traj]
-        np.savez(f"{dump}/{cfg.controller.stabiliser}_{seed}.npz", com_ref=np.asarray(ep.ref.com),
+        np.savez(f"{dump}/{cfg.controller.stabiliser}{tag}_{seed}.npz", com_ref=np.asarray(ep.ref.com),
                  phase=ep.ref.phase, stance=ep.ref.stance, **{k: np.asarray(traj[k]) for k in keys})
     s = env.summarize(st, np.asarray(fell), ep.horizon)
     live = np.asarray(traj["live"])
@@ -75,19 +79,17 @@ def main():
                     help="fixed: the config's initial deviation; random: drawn per seed")
     ap.add_argument("--dump", default=None, help="folder for per-step records (.npz)")
     a = ap.parse_args()
-    base = config.load(a.config, a.set + [f"gait.window_steps={a.steps}",
-                                          f"gait.n_steps={3 + a.steps + 2}"])
     ref = None
     # a variant is dcm unless its overrides say otherwise
     runs = ([[f"controller.stabiliser={stab}"] for stab in a.stabiliser]
             + [["controller.stabiliser=dcm"] + v.split(",") for v in a.variant])
-    for ov in runs:
+    for i, ov in enumerate(runs):
         cfg = config.load(a.config, a.set + ov + [f"gait.window_steps={a.steps}",
                                                   f"gait.n_steps={3 + a.steps + 2}"])
         ep, f = program(cfg, ref)
         ref = ep.ref
         for seed in a.seeds:
-            row = run(cfg, seed, ep, f, a.dump, a.init)
+            row = run(cfg, seed, ep, f, a.dump, a.init, tag=f"_v{i}")
             row["overrides"] = ov
             print(json.dumps(row), flush=True)
 

@@ -101,12 +101,20 @@ class StabiliserConfig:
     z_c = ``gait.com_height``, fed back into the desired ZMP z_d = z_ref + k (ξ − ξ_ref) + k_i ∫(ξ −
     ξ_ref) dt (Englsberger et al. 2015, eq. 14; Kajita et al. 2010), with k = 1 + ``dcm_kp``/ω as in
     Caron et al. 2019 (lipm_walking_controller: k_p ≈ 3–5, integral capped at 5 cm); the CoM
-    acceleration ω²(c − z_d) replaces the CTC's base-position feedback in x and y."""
+    acceleration ω²(c − z_d) replaces the CTC's base-position feedback in x and y.
+
+    Gains measured on MEXONE (benchmarks/RESULTS.md §10): Caron's k_p = 3–5 (HRP-4, position
+    controlled, with foot admittance) falls within 3 steps here; the CTC's own base PD that the
+    DCM term replaces is as stiff as k_p ≈ 22 (ω k_p = gains.base_wn²), and k_p = 20 walks. The
+    trunk roll/pitch feedback is what keeps the base roll from building up; without it every
+    measured seed falls."""
     dcm_kp: float = f(20.0, lo=0.0)               # 1/s: k = 1 + dcm_kp / ω (k > 1: ξ converges)
     dcm_ki: float = f(1.0, lo=0.0)                # 1/s: integral gain on the DCM error
     integral_max: float = f(0.05, lo=0.0)         # m: |k_i ∫(ξ − ξ_ref)| per axis (Caron 2019: 5 cm)
     integral_leak: float = f(0.2, lo=0.0)         # 1/s: the integral decays at this rate (anti wind-up)
-    zmp_max: float = f(0.2, lo=0.0)               # m: |z_d − z_ref| per axis
+    # m: |z_d − z_ref| per axis. 0.2 m is in effect no cap: a sole-sized one (0.04 m) made one of
+    # four measured seeds fall (the ZMP the cap withholds is what stops a diverging DCM)
+    zmp_max: float = f(0.2, lo=0.0)
     # trunk (base) roll/pitch feedback on top of the CTC's base PD: extra natural frequency [rad/s]
     # of the base rotation rows (0: the CTC's gains.base_wn alone)
     base_rot_wn: float = f(15.0, lo=0.0)
@@ -114,6 +122,10 @@ class StabiliserConfig:
     # sole's tilt in the world (the reference soles are flat), so a base tilt does not tilt the
     # landing foot (0: off)
     swing_level_wn: float = f(30.0, lo=0.0)
+    # stance-sole CoP limit: the closed-form stance rows use the contact wrench with its CoP inside
+    # the sole's support polygon shrunk to this fraction about its centre (controller.clamp_cop;
+    # needs contacts "stance" with closed_form; 0: off)
+    cop_limit: float = f(0.0, lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True)

@@ -124,8 +124,36 @@ def test_none_traces_no_stabiliser():
             e.params, s0))
 
     other = R(cfg, controller=R(cfg.controller, dcm=R(cfg.controller.dcm, dcm_kp=9.0,
-                                                       base_rot_wn=3.0, swing_level_wn=7.0)))
+                                                       base_rot_wn=3.0, swing_level_wn=7.0,
+                                                       cop_limit=0.5)))
     base = program(cfg)
     assert program(other) == base
     dcm = R(other, controller=R(other.controller, stabiliser="dcm"))
     assert program(dcm) != base
+
+
+def test_clamp_cop():
+    """A sole wrench whose CoP lies in the box is unchanged; one outside gets the moments of its
+    normal force at the nearest box point, in the sole's own (yawed) frame; forces and the vertical
+    moment are kept; a wrench that does not push is left alone."""
+    lo, hi = jnp.array([-0.05, -0.03]), jnp.array([0.06, 0.03])
+
+    def wrench(fz, r, f_xy=(1.0, -2.0), tz=0.3):
+        return jnp.array([f_xy[0], f_xy[1], fz, r[1] * fz, -r[0] * fz, tz])
+
+    def cop(lam):
+        return np.array([-lam[4] / lam[2], lam[3] / lam[2]])
+
+    I = jnp.eye(3)
+    inside = wrench(80.0, (0.02, -0.01))
+    np.testing.assert_allclose(np.asarray(ctl.clamp_cop(inside, I, (lo, hi))), np.asarray(inside),
+                               rtol=1e-6)
+    out = ctl.clamp_cop(wrench(80.0, (0.10, -0.05)), I, (lo, hi))
+    np.testing.assert_allclose(cop(np.asarray(out)), [0.06, -0.03], atol=1e-7)
+    np.testing.assert_allclose(np.asarray(out)[[0, 1, 2, 5]], [1.0, -2.0, 80.0, 0.3], rtol=1e-6)
+    yaw = np.pi / 2                                   # sole x along world y
+    R = jnp.asarray([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    out = ctl.clamp_cop(wrench(80.0, (0.0, 0.10)), R, (lo, hi))   # 0.10 m ahead of the sole
+    np.testing.assert_allclose(cop(np.asarray(out)), [0.0, 0.06], atol=1e-7)
+    lift = wrench(0.5, (0.3, 0.3))
+    np.testing.assert_array_equal(np.asarray(ctl.clamp_cop(lift, I, (lo, hi))), np.asarray(lift))

@@ -154,25 +154,56 @@ def contact_jacobian(spec: RobotSpec, mx, d, in_contact):
     return jnp.concatenate(rows, axis=0)
 
 
-def stance_torque(spec: RobotSpec, mx, d, b, stance: int):
+def clamp_cop(lam, R, box):
+    """The sole wrench ``lam`` = (force, torque about the sole site; world) with its centre of
+    pressure moved into ``box`` = (lo (2,), hi (2,)) of the sole frame ``R`` (3×3, world from
+    sole): the moments about the horizontal axes are those of the normal force at the clamped CoP
+    (the CoP of a wrench: r_x = −τ_y / f_z, r_y = τ_x / f_z; Sardain & Bessonnet 2004); the forces
+    and the vertical moment are kept. A wrench that does not push (f_z ≤ 1 N) is left as it is.
+    The rigid-contact inverse dynamics asks the sole for any wrench; a CoP outside the support
+    polygon is one the foot cannot give, and it tips onto an edge instead (Caron et al. 2015,
+    the contact wrench cone; here only its CoP conditions)."""
+    f, t = lam[:3], lam[3:]
+    fz = f[2]
+    safe = jnp.where(fz > 1.0, fz, 1.0)
+    r = jnp.stack([-t[1] / safe, t[0] / safe, jnp.zeros((), lam.dtype)])
+    rl = R.T @ r
+    rc = jnp.concatenate([jnp.clip(rl[:2], box[0], box[1]), rl[2:]])
+    rw = R @ rc
+    t_new = jnp.stack([rw[1] * fz, -rw[0] * fz, t[2]])
+    return jnp.where(fz > 1.0, jnp.concatenate([f, t_new]), lam)
+
+
+def stance_torque(spec: RobotSpec, mx, d, b, stance: int, cop_box=None):
     """The projected form for one rigid stance sole, in closed form (no projector, no 36×36 solve).
 
     With one sole's 6-row Jacobian Jc = [Jb Jj] (Jb: the 6 base columns, always invertible for a
     free base), Sᵀτ + Jcᵀλ = Ĥa* + ĥ = b has the unique solution λ = Jb⁻ᵀ b_base,
     τ = b_joints − Jjᵀλ: the constraint-consistent inverse dynamics of the ``projected`` form,
     which reaches the same τ through P = I − Jc⁺Jc and (S P Sᵀ) τ = S P b (up to its ridge).
+
+    cop_box: (lo, hi) of the sole's support polygon in the sole frame (:func:`clamp_cop`): the
+    stance ankle's pitch and roll torques are those of the wrench with its CoP inside it, the
+    other joints' those of λ (None: λ as solved for all).
     """
     body = int(spec.foot_bodies[stance])
     jp_, jr = support.jac(mx, d, d.site_xpos[int(spec.sole_sites[stance])], body)
     Jc = jnp.concatenate([jp_.T, jr.T], axis=0)                 # (6, nv)
     lam = jnp.linalg.solve(Jc[:, :6].T, b[:6])
     dof = jnp.asarray(spec.joint_dof)
-    return b[dof] - Jc[:, dof].T @ lam
+    tau = b[dof] - Jc[:, dof].T @ lam
+    if cop_box is not None:
+        # the stance ankle gives only the moment of a CoP inside the sole (ankle torque
+        # saturation: the foot stays flat, the rest of the leg holds the trunk as solved)
+        lam_c = clamp_cop(lam, d.site_xmat[int(spec.sole_sites[stance])], cop_box)
+        ankle = jnp.asarray(spec.leg_index[stance, 4:6])
+        tau = tau.at[ankle].set((b[dof] - Jc[:, dof].T @ lam_c)[ankle])
+    return tau
 
 
 def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0, in_contact,
                     form: str = "projected", ridge: float = 1e-6, contact_eps: float = 1e-9,
-                    double_support=False, stance: int | None = None, da=None):
+                    double_support=False, stance: int | None = None, da=None, cop_box=None):
     """P1 (nu,) in actuator order, before the torque limits. ``d``: fresh kinematics.
 
     stance: a static sole index when exactly that sole is the rigid contact of the projected
@@ -182,7 +213,8 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
     for both soles and selects.
 
     da: an acceleration correction (nv,) added to a* (the balance feedback of
-    :mod:`enac_jax.biped.stabiliser`); None: a* alone.
+    :mod:`enac_jax.biped.stabiliser`); None: a* alone. cop_box: the closed-form stance rows'
+    CoP limit (:func:`stance_torque`).
     """
     a = desired_acceleration(spec, gains, d.qpos, d.qvel, q0, dq0, ddq0)
     if da is not None:
@@ -196,10 +228,10 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
         raise ValueError(f"controller.form: {form!r} is not one of projected, paper, hybrid")
     if stance is not None:
         if isinstance(stance, (int, np.integer)):
-            projected = stance_torque(spec, mx, d, b, int(stance))
+            projected = stance_torque(spec, mx, d, b, int(stance), cop_box)
         else:
-            projected = jnp.where(stance == 0, stance_torque(spec, mx, d, b, 0),
-                                  stance_torque(spec, mx, d, b, 1))
+            projected = jnp.where(stance == 0, stance_torque(spec, mx, d, b, 0, cop_box),
+                                  stance_torque(spec, mx, d, b, 1, cop_box))
         return jnp.where(double_support, paper, projected) if form == "hybrid" else projected
     # in_contact: a weight in [0, 1] per sole; rows are scaled by it and the projector is
     # regularised, P = I − Jcᵀ(JcJcᵀ + εI)⁻¹Jc, so a sole fades in continuously (ε = 1e-9: exact)
@@ -219,4 +251,4 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
 
 __all__ = ["EstimatedInertia", "estimated_inertia", "make_gains", "computed_torque",
            "estimated_rne", "position_error", "desired_acceleration", "contact_jacobian",
-           "stance_torque"]
+           "stance_torque", "clamp_cop"]

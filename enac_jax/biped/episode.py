@@ -185,9 +185,17 @@ class Episode:
         st_k = np.full(r.horizon, self.stance) if st_k is None else np.asarray(st_k)
         self.dynamic_stance = bool(np.any(st_k != self.stance))
         self._weight = float(self.spec.mass * 9.81)
+        self._cop_box = None
         if cfg.controller.stabiliser == "dcm":
             self._dcm_idx = stab.dcm_indices(m, self.spec)
             self._omega = float(np.sqrt(stab.G / cfg.gait.com_height))
+            lim = cfg.controller.dcm.cop_limit
+            if lim > 0:
+                off = np.asarray(self.spec.sole_offsets)
+                lo, hi = off.min(axis=0), off.max(axis=0)
+                mid, half = (lo + hi) / 2, (hi - lo) / 2 * lim
+                self._cop_box = (jnp.asarray(mid - half, jnp.float32),
+                                 jnp.asarray(mid + half, jnp.float32))
         com_ref = np.asarray(r.com, np.float64)
         com_vel_ref = np.gradient(com_ref, r.dt, axis=0) if r.horizon > 1 else np.zeros_like(com_ref)
         self._d0 = mjx.make_data(self.mx, device=dev)
@@ -339,7 +347,7 @@ class Episode:
                                  in_contact, form=cc.form, contact_eps=cc.contact_eps,
                                  double_support=p.phase[k] == 1,
                                  stance=sk if cc.contacts == "stance" and cc.closed_form else None,
-                                 da=da)
+                                 da=da, cop_box=self._cop_box)
         tau = p1.at[jnp.asarray(sp.comp_index)].add(u)
         tau = jnp.clip(tau, -p.torque_limit, p.torque_limit)
         on = (s.k >= p.push_window[0]) & (s.k < p.push_window[1])
