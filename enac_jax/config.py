@@ -122,10 +122,11 @@ class StabiliserConfig:
     # sole's tilt in the world (the reference soles are flat), so a base tilt does not tilt the
     # landing foot (0: off)
     swing_level_wn: float = f(30.0, lo=0.0)
-    # stance-sole CoP limit: the closed-form stance rows use the contact wrench with its CoP inside
-    # the sole's support polygon shrunk to this fraction about its centre (controller.clamp_cop;
-    # needs contacts "stance" with closed_form; 0: off)
-    cop_limit: float = f(0.0, lo=0.0, hi=1.0)
+    # stance-ankle CoP limit: in the closed-form stance rows the stance ankle's pitch and roll
+    # torques are those of the contact wrench with its CoP inside the sole's support polygon shrunk
+    # to this fraction about its centre (controller.clamp_cop; contacts "stance" with closed_form
+    # only; 0: off). 0.7 measured best of 0.5 / 0.7 / 0.9 (RESULTS §10)
+    cop_limit: float = f(0.7, lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True)
