@@ -42,8 +42,10 @@ def test_dcm_error_decays_at_kp():
     i = int(t / 0.002)
     assert xi[i] / (0.01 + 0.05 / omega) == pytest.approx(np.exp(-4.0 * (t + 0.002)), rel=0.03)
     assert abs(tr[-1, 0]) < 1e-4 and abs(tr[-1, 1]) < 1e-3
-    # without feedback (k = 1) the same error diverges
-    assert abs(_lipm(config.StabiliserConfig(dcm_kp=0.0, dcm_ki=0.0), 0.0, 0.01, T=1.0)[-1, 0]) > 0.02
+    # k_p = 0 (k = 1: the ZMP on the capture point) holds ξ where it is: no decay, no divergence
+    tr0 = _lipm(config.StabiliserConfig(dcm_kp=0.0, dcm_ki=0.0, zmp_max=1.0), 0.0, 0.01, T=1.0)
+    xi0 = tr0[:, 0] + tr0[:, 1] / omega
+    np.testing.assert_allclose(xi0, 0.01 / omega, rtol=0.02)         # (Euler drift 0.9 %)
 
 
 def test_caps():
@@ -79,6 +81,7 @@ def test_estimated_com_matches_mujoco():
     d.qvel[:] = rng.uniform(-1, 1, m.nv)
     mh = hat.to_mujoco(m)
     dh = mujoco.MjData(mh)
+    mujoco.mj_setConst(mh, dh)        # body_subtreemass of the estimated masses (C divides by it)
     dh.qpos[:], dh.qvel[:] = d.qpos, d.qvel
     mujoco.mj_forward(mh, dh)
     mujoco.mj_subtreeVel(mh, dh)
