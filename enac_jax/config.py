@@ -99,7 +99,7 @@ class StabiliserConfig:
 
     Divergent component of motion ξ = c + ċ/ω of the linear inverted pendulum, ω = √(g/z_c) with
     z_c = ``gait.com_height``, fed back into the desired ZMP z_d = z_ref + k (ξ − ξ_ref) + k_i ∫(ξ −
-    ξ_ref) dt (Englsberger et al. 2015, eq. 14; Kajita et al. 2010), with k = 1 + ``dcm_kp``/ω as in
+    ξ_ref) dt (Englsberger et al. 2015; Kajita et al. 2010), with k = 1 + ``dcm_kp``/ω as in
     Caron et al. 2019 (lipm_walking_controller: k_p ≈ 3–5, integral capped at 5 cm); the CoM
     acceleration ω²(c − z_d) replaces the CTC's base-position feedback in x and y.
 
@@ -455,6 +455,11 @@ def _cross_checks(cfg: Config) -> None:
             f"gait.window_steps: window_step + window_steps = "
             f"{cfg.gait.window_step + cfg.gait.window_steps} must be <= gait.n_steps - 2 = "
             f"{cfg.gait.n_steps - 2} (the gait IK fails in the plan's last steps)")
+    cc = cfg.controller
+    if cc.stabiliser == "dcm" and cc.dcm.cop_limit > 0 and not (cc.contacts == "stance"
+                                                                 and cc.closed_form):
+        raise ConfigError("controller.dcm.cop_limit: needs controller.contacts stance and "
+                          "controller.closed_form true (or cop_limit 0)")
     ctrl = cfg.sim.timestep * cfg.sim.substeps
     if abs(cfg.gait.control_dt - ctrl) > 1e-9:
         raise ConfigError(

@@ -110,6 +110,11 @@ def test_config_keys():
         config.load("quick", ["controller.dcm.dcm_kp=-1"])
     with pytest.raises(config.ConfigError, match=r"^controller\.dcm\.bogus: unknown key"):
         config.load("quick", ["controller.dcm.bogus=1"])
+    with pytest.raises(config.ConfigError, match=r"^controller\.dcm\.cop_limit: needs"):
+        config.load("quick", ["controller.stabiliser=dcm", "controller.contacts=reference"])
+    config.load("quick", ["controller.stabiliser=dcm", "controller.contacts=reference",
+                          "controller.dcm.cop_limit=0"])
+    config.load("quick", ["controller.contacts=reference"])      # none: the dcm keys unread
 
 
 def test_none_traces_no_stabiliser():

@@ -1,10 +1,12 @@
 """Balance feedback under the computed-torque controller (``controller.stabiliser: dcm``).
 
 The CTC of :mod:`enac_jax.biped.controller` plays the reference open loop through joint and base
-PD; this module adds, as an acceleration correction Δa (nv,) to its a*, three feedback laws:
+PD; this module adds, as an acceleration correction Δa (nv,) to its a*, three feedback laws (a
+fourth, the stance-ankle CoP limit ``cop_limit``, acts on the torques:
+:func:`enac_jax.biped.controller.clamp_cop`):
 
-* **DCM / capture-point feedback** (Englsberger, Ott & Albu-Schäffer 2015, eq. 14 and §IV;
-  Kajita et al. 2010; the gains of Caron et al. 2019, ``lipm_walking_controller``). With the
+* **DCM / capture-point feedback** (Englsberger, Ott & Albu-Schäffer 2015, DCM tracking;
+  Kajita et al. 2010, linear inverted pendulum tracking; the gains of Caron et al. 2019, ``lipm_walking_controller``). With the
   linear inverted pendulum ω = √(g / z_c) and the divergent component of motion ξ = c + ċ/ω,
   the desired ZMP is
 
@@ -16,14 +18,16 @@ PD; this module adds, as an acceleration correction Δa (nv,) to its a*, three f
   inverse dynamics the base acceleration sets the contact wrench). The DCM error then decays as
   ė_ξ = −k_p e_ξ and the CoM follows it (ė_c = ω (e_ξ − e_c)). c and ċ are those of the
   *estimated* model (its link masses and CoM offsets on the measured kinematics): the controller
-  knows no other model; the integral takes up the offset against the reference's CoM.
+  knows no other model; the integral takes up the offset against the reference's CoM. The
+  gains that walk here (k_p = 20) are far above Caron's 3–5: benchmarks/RESULTS.md §10.
 * **trunk orientation feedback**: an extra PD (``base_rot_wn``) on the base roll and pitch rows
   (a stiffer posture task, as the torso orientation task of Caron et al. 2019).
 * **swing-foot levelling** (``swing_level_wn``): in single support the swing leg's ankle pitch and
   roll track a flat sole in the world instead of their joint references, so that a base tilt does
-  not tilt the landing foot (Kajita et al. 2010 keep the swing foot's world orientation; the
-  ankle joints rotate only the foot, so the tilt error projected on an ankle axis is the angle
-  that joint must turn).
+  not tilt the landing foot (a world-frame orientation target for the swing sole, as the
+  swing-foot tasks of task-space walking controllers have, e.g. Caron et al. 2019; the ankle
+  joints rotate only the foot, so the tilt error projected on an ankle axis is, to first order,
+  the angle that joint must turn).
 
 With ``stabiliser: none`` none of this is traced: the episode's program is the paper's CTC.
 """
