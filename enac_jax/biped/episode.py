@@ -197,7 +197,10 @@ class Episode:
                 self._cop_box = (jnp.asarray(mid - half, jnp.float32),
                                  jnp.asarray(mid + half, jnp.float32))
         com_ref = np.asarray(r.com, np.float64)
-        com_vel_ref = np.gradient(com_ref, r.dt, axis=0) if r.horizon > 1 else np.zeros_like(com_ref)
+        com_vel_ref = getattr(r, "com_vel", None)
+        if com_vel_ref is None:
+            com_vel_ref = (np.gradient(com_ref, r.dt, axis=0) if r.horizon > 1
+                           else np.zeros_like(com_ref))
         self._d0 = mjx.make_data(self.mx, device=dev)
         f32 = jnp.float32
         rng = np.random.default_rng(cfg.init.seed)

@@ -80,6 +80,7 @@ class Reference:
     # step the sample belongs to, kept through that step's DSP (the new stance sole takes over at
     # the next step's lift-off). Constant over a one-step window (= info["stance"]).
     stance: np.ndarray | None = None
+    com_vel: np.ndarray | None = None   # (T, 3) planned CoM velocity (None: differences of com)
     info: dict = field(default_factory=dict)
 
     @property
@@ -459,7 +460,8 @@ def build_reference(m: mujoco.MjModel, spec: RobotSpec, cfg_gait) -> Reference:
     return Reference(
         dt=plan.dt, t=plan.t[idx] - plan.t[i0], q0=q0, dq0=dq0, ddq0=ddq0, F0=F0,
         phase=plan.phase[idx], contact=plan.contact[idx], zmp_plan=plan.zmp[idx], zmp_mb=zmp_mb,
-        com=plan.com[idx], feet=plan.feet[idx], sole_points=pts, vertical_force=fz,
+        com=plan.com[idx], com_vel=plan.com_vel[idx], feet=plan.feet[idx], sole_points=pts,
+        vertical_force=fz,
         stance=stance_of_step(np.clip(plan.step[idx], g.window_step, g.window_step + W - 1)),
         info={"step_period": T, "ssp": (1 - g.dsp_fraction) * T, "dsp": g.dsp_fraction * T,
               "window_start": float(plan.t[i0]), "stance": "right" if g.window_step % 2 == 1 else "left",
