@@ -115,8 +115,12 @@ class StabiliserConfig:
     # m: |z_d − z_ref| per axis. 0.2 m is in effect no cap: a sole-sized one (0.04 m) made one of
     # four measured seeds fall (the ZMP the cap withholds is what stops a diverging DCM)
     zmp_max: float = f(0.2, lo=0.0)
-    # trunk (base) roll/pitch feedback on top of the CTC's base PD: extra natural frequency [rad/s]
-    # of the base rotation rows (0: the CTC's gains.base_wn alone)
+    # the base PD of the rows the DCM term leaves (height, roll, pitch, yaw) at this natural
+    # frequency [rad/s] instead of the CTC's gains.base_wn (0: gains.base_wn). 14 walks 31 of 32
+    # random starts, gains.base_wn = 10 29 of 32 (RESULTS §10)
+    base_wn: float = f(14.0, lo=0.0)
+    # trunk (base) roll/pitch feedback on top of that: extra natural frequency [rad/s] of the base
+    # roll and pitch rows (0: none)
     base_rot_wn: float = f(15.0, lo=0.0)
     # swing-foot levelling: the swing leg's ankle roll/pitch accelerations get a PD [rad/s] on the
     # sole's tilt in the world (the reference soles are flat), so a base tilt does not tilt the

@@ -132,7 +132,7 @@ def test_none_traces_no_stabiliser():
             e.params, s0))
 
     other = R(cfg, controller=R(cfg.controller, dcm=R(cfg.controller.dcm, dcm_kp=9.0,
-                                                       base_rot_wn=3.0, swing_level_wn=7.0,
+                                                       base_rot_wn=3.0, swing_level_wn=7.0, base_wn=4.0,
                                                        cop_limit=0.5)))
     base = program(cfg)
     assert program(other) == base

@@ -20,8 +20,10 @@ fourth, the stance-ankle CoP limit ``cop_limit``, acts on the torques:
   *estimated* model (its link masses and CoM offsets on the measured kinematics): the controller
   knows no other model; the integral takes up the offset against the reference's CoM. The
   gains that walk here (k_p = 20) are far above Caron's 3–5: benchmarks/RESULTS.md §10.
-* **trunk orientation feedback**: an extra PD (``base_rot_wn``) on the base roll and pitch rows
-  (a stiffer posture task, as the torso orientation task of Caron et al. 2019).
+* **trunk orientation feedback**: the base rows the DCM term leaves (height, roll, pitch, yaw)
+  at the stabiliser's own PD frequency ``base_wn`` (the CTC's damping ratio), and an extra PD
+  (``base_rot_wn``) on the base roll and pitch rows (a stiffer posture task, as the torso
+  orientation task of Caron et al. 2019).
 * **swing-foot levelling** (``swing_level_wn``): in single support the swing leg's ankle pitch and
   roll track a flat sole in the world instead of their joint references, so that a base tilt does
   not tilt the landing foot (a world-frame orientation target for the swing sole, as the
@@ -111,6 +113,12 @@ def stabiliser_acceleration(sc, idx: DcmIndices, omega, dt, mx_hat, d, q0, dq0, 
     # the CoM task replaces the base-position PD in x, y
     base_pd = kp[:2] * pos_err[:2] + kv[:2] * (dq0[:2] - d.qvel[:2])
     da = da.at[:2].set(ddc - base_pd)
+    if sc.base_wn > 0:      # the other base rows at the stabiliser's own base PD
+        wn, z = sc.base_wn, slice(2, 6)
+        ctc = kp[z] * pos_err[z] + kv[z] * (dq0[z] - d.qvel[z])
+        zeta = kv[z] / (2.0 * jnp.sqrt(jnp.maximum(kp[z], 1e-12)))
+        own = wn ** 2 * pos_err[z] + 2.0 * zeta * wn * (dq0[z] - d.qvel[z])
+        da = da.at[z].add(own - ctc)
     if sc.base_rot_wn > 0:
         da = da.at[3:5].add(_rotation_pd(sc.base_rot_wn, pos_err[3:5], d.qvel[3:5] - dq0[3:5]))
     if sc.swing_level_wn > 0:
