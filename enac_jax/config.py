@@ -96,6 +96,46 @@ class GainsConfig:
 
 
 @dataclass(frozen=True)
+class StabiliserConfig:
+    """Balance feedback under the CTC (``controller.stabiliser: dcm``; enac_jax.biped.stabiliser).
+
+    Divergent component of motion ξ = c + ċ/ω of the linear inverted pendulum, ω = √(g/z_c) with
+    z_c = ``gait.com_height``, fed back into the desired ZMP z_d = z_ref + k (ξ − ξ_ref) + k_i ∫(ξ −
+    ξ_ref) dt (Englsberger et al. 2015; Kajita et al. 2010), with k = 1 + ``dcm_kp``/ω as in
+    Caron et al. 2019 (lipm_walking_controller: k_p ≈ 3–5, integral capped at 5 cm); the CoM
+    acceleration ω²(c − z_d) replaces the CTC's base-position feedback in x and y.
+
+    Gains measured on MEXONE (benchmarks/RESULTS.md §10): Caron's k_p = 3–5 (HRP-4, position
+    controlled, with foot admittance) falls within 3 steps here; the CTC's own base PD that the
+    DCM term replaces is as stiff as k_p ≈ 22 (ω k_p = gains.base_wn²), and k_p = 20 walks. The
+    trunk roll/pitch feedback is what keeps the base roll from building up; without it every
+    measured seed falls."""
+    dcm_kp: float = f(20.0, lo=0.0)               # 1/s: k = 1 + dcm_kp / ω (k > 1: ξ converges)
+    dcm_ki: float = f(1.0, lo=0.0)                # 1/s: integral gain on the DCM error
+    integral_max: float = f(0.05, lo=0.0)         # m: |k_i ∫(ξ − ξ_ref)| per axis (Caron 2019: 5 cm)
+    integral_leak: float = f(0.2, lo=0.0)         # 1/s: the integral decays at this rate (anti wind-up)
+    # m: |z_d − z_ref| per axis. 0.2 m is in effect no cap: a sole-sized one (0.04 m) made one of
+    # four measured seeds fall (the ZMP the cap withholds is what stops a diverging DCM)
+    zmp_max: float = f(0.2, lo=0.0)
+    # the base PD of the rows the DCM term leaves (height, roll, pitch, yaw) at this natural
+    # frequency [rad/s] instead of the CTC's gains.base_wn (0: gains.base_wn). 14 walks 31 of 32
+    # random starts, gains.base_wn = 10 29 of 32 (RESULTS §10)
+    base_wn: float = f(14.0, lo=0.0)
+    # trunk (base) roll/pitch feedback on top of that: extra natural frequency [rad/s] of the base
+    # roll and pitch rows (0: none)
+    base_rot_wn: float = f(15.0, lo=0.0)
+    # swing-foot levelling: the swing leg's ankle roll/pitch accelerations get a PD [rad/s] on the
+    # sole's tilt in the world (the reference soles are flat), so a base tilt does not tilt the
+    # landing foot (0: off)
+    swing_level_wn: float = f(30.0, lo=0.0)
+    # stance-ankle CoP limit: in the closed-form stance rows the stance ankle's pitch and roll
+    # torques are those of the contact wrench with its CoP inside the sole's support polygon shrunk
+    # to this fraction about its centre (controller.clamp_cop; contacts "stance" with closed_form
+    # only; 0: off). 0.7 measured best of 0.5 / 0.7 / 0.9 (RESULTS §10)
+    cop_limit: float = f(0.7, lo=0.0, hi=1.0)
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     form: Literal["projected", "paper", "hybrid"] = "hybrid"
     gains: GainsConfig = field(default_factory=GainsConfig)
@@ -109,6 +149,10 @@ class ControllerConfig:
     # contacts "stance": the projected rows in closed form (one 6×6 solve, controller.stance_torque)
     # instead of the general projector (42×42 projector, 36×36 solve); same τ, kept for benchmarks
     closed_form: bool = True
+    # balance feedback under the CTC: "none" (the paper's CTC: the reference played open loop
+    # through joint and base PD) or "dcm" (capture-point feedback, StabiliserConfig)
+    stabiliser: Literal["none", "dcm"] = "none"
+    dcm: StabiliserConfig = field(default_factory=StabiliserConfig)
 
 
 @dataclass(frozen=True)
@@ -417,6 +461,11 @@ def _cross_checks(cfg: Config) -> None:
             f"gait.window_steps: window_step + window_steps = "
             f"{cfg.gait.window_step + cfg.gait.window_steps} must be <= gait.n_steps - 2 = "
             f"{cfg.gait.n_steps - 2} (the gait IK fails in the plan's last steps)")
+    cc = cfg.controller
+    if cc.stabiliser == "dcm" and cc.dcm.cop_limit > 0 and not (cc.contacts == "stance"
+                                                                 and cc.closed_form):
+        raise ConfigError("controller.dcm.cop_limit: needs controller.contacts stance and "
+                          "controller.closed_form true (or cop_limit 0)")
     ctrl = cfg.sim.timestep * cfg.sim.substeps
     if abs(cfg.gait.control_dt - ctrl) > 1e-9:
         raise ConfigError(
