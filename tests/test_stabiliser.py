@@ -124,10 +124,10 @@ def test_none_traces_no_stabiliser():
     cfg = config.load("quick")
     ep = env.Episode(cfg)
     R = dataclasses.replace
+    s0 = jax.eval_shape(ep.reset, ep.params, jax.random.PRNGKey(0))   # shapes only (eager: ~50 s)
 
     def program(c):
         e = env.Episode(c, reference=ep.ref)
-        s0 = e.reset(e.params, jax.random.PRNGKey(0))
         return str(jax.make_jaxpr(lambda p, s: e.step(p, s, jnp.zeros(6), lambda x, y: -x * x)[0])(
             e.params, s0))
 
