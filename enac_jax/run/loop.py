@@ -256,8 +256,7 @@ def _compile(tr: Trainer, ts, progress: bool) -> float:
 
 
 def save_traces(tr: Trainer, theta, path: Path, write: bool = True):
-    st, fell, traj = tr.evaluate(theta, jax.random.PRNGKey(0), mode="mean", record=True, n=1,
-                                 params=tr.ep.params.nominal())   # collective: every process runs it
+    st, fell, traj = tr.trace_rollout(theta)      # collective: every process runs it
     if not write:
         return
     keep = ("dzmp", "qerr_pos", "qerr_comp", "verr_comp", "tau_comp", "phase", "live", "F")

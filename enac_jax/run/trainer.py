@@ -182,9 +182,7 @@ class Trainer:
         t0 = time.time()
         lowered = [self.update.lower(ts)]
         if traces:
-            lowered.append(self._ev.lower(ts.theta, jax.random.PRNGKey(0),
-                                          params=self.ep.params.nominal(), hp=self.hp,
-                                          mode="mean", record=True, n=1))
+            lowered.append(self._trace_rollout(self._ev.lower, ts.theta))
         errors = []
 
         def run(low):
@@ -204,6 +202,15 @@ class Trainer:
         if errors:
             raise errors[0]
         return time.time() - t0
+
+    def trace_rollout(self, theta):
+        """(stats, fell, traj) of the σ = 0 recorded rollout of the nominal condition: the
+        traces_first/last of a run (the program :meth:`compile` prepares)."""
+        return self._trace_rollout(self._ev, theta)
+
+    def _trace_rollout(self, fn, theta):
+        return fn(theta, jax.random.PRNGKey(0), params=self.ep.params.nominal(), hp=self.hp,
+                  mode="mean", record=True, n=1)
 
     @staticmethod
     def reward_sigma(hp: Hyper):
