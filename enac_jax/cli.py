@@ -1,4 +1,4 @@
-"""enac-jax command line: train | eval | plot | gait | bench | compare | generalise | render | report.
+"""enac-jax command line: train, eval, plot, gait, bench, compare, generalise, walk, render, report.
 
 Bad input (config key, type, range, missing file, model without sole points, output folder not
 ours) is one line on stderr and exit status 2, with nothing written.
@@ -87,6 +87,24 @@ def _parser():
                     help="config overrides (with --run: the run's θ on that condition)")
     rd.add_argument("--out", default=None, help="FILE.mp4 (H.264) or FILE.gif")
     rd.add_argument("--no-progress", action="store_true")
+    wk = sub.add_parser("walk", help="S seeds of N consecutive steps: falls, steps walked, "
+                        "per-sole ZMP error, pushes survived (JSON)")
+    wk.add_argument("--config", default=None, help=CFG_HELP + " (default quick)")
+    wk.add_argument("--run", default=None, metavar="DIR", help="a run folder: its config (and, "
+                    "for --controller learned, its trained θ)")
+    wk.add_argument("--controller", default="stabilised",
+                    help="ctc | stabilised | learned (default stabilised)")
+    wk.add_argument("--steps", default="20", help="consecutive steps per episode (default 20)")
+    wk.add_argument("--seeds", default="32", help="episodes, one per seed (default 32)")
+    from .studies.walk import DEFAULT_FIRST_SEED
+    wk.add_argument("--first-seed", default=str(DEFAULT_FIRST_SEED),
+                    help=f"the first seed (default {DEFAULT_FIRST_SEED}: no training run's)")
+    wk.add_argument("--push-sweep", action="store_true",
+                    help="the largest 0.1 s trunk push, forward and lateral, all seeds survive")
+    wk.add_argument("--nominal", action="store_true",
+                    help="the exact model and no initial deviation (every seed the same)")
+    wk.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    wk.add_argument("--no-progress", action="store_true")
     rp = sub.add_parser("report", help="one self-contained HTML page of a run")
     rp.add_argument("--run", default=None, metavar="DIR")
     rp.add_argument("--out", default=None, help="FILE.html")
@@ -227,6 +245,9 @@ def _dispatch(args) -> int:
     if args.cmd == "render":
         from .report.video import main as render_main
         return render_main(args)
+    if args.cmd == "walk":
+        from .studies.walk import main as walk_main
+        return walk_main(args)
     if args.cmd == "report":
         from .report.page import main as report_main
         return report_main(args)

@@ -76,9 +76,9 @@ class GaitConfig:
     foot_spread: float = f(0.10, lo=0.0, hi=0.4)        # lateral distance of the two sole centres [m]
     preview_time: float = f(1.6, lo=0.1, hi=5.0)        # preview horizon [s] (Kajita 2003)
     control_dt: float = f(0.002, lo=1e-4, hi=0.05)      # reference table rate [s]
-    n_steps: int = f(6, lo=3, hi=40)                    # steps planned (the window is cut out mid-gait)
-    window_step: int = f(3, lo=1, hi=38)                # which step of the plan is the episode
-    window_steps: int = f(1, lo=1, hi=37)               # consecutive steps in the episode window
+    n_steps: int = f(6, lo=3, hi=64)                    # steps planned (the window is cut out mid-gait)
+    window_step: int = f(3, lo=1, hi=62)                # which step of the plan is the episode
+    window_steps: int = f(1, lo=1, hi=61)               # consecutive steps in the episode window
     arm_swing: float = f(0.0, lo=0.0, hi=1.0)           # shoulder pitch amplitude [rad]
 
 

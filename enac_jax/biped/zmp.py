@@ -36,6 +36,31 @@ def zmp_deviation(F, F0, l1, l2, l3):
     return dx, dy
 
 
+def sole_zmp_errors(F, F0, l1, l2, l3, floor=0.25):
+    """The paper's eq. (2) on each sole, against that sole's own share of the nominal forces.
+
+    F, F0: (..., 2, 4) measured and nominal vertical forces per foot (F1..F4 as in eq. (2)).
+    Returns (dz (..., 2, 2): (Δx, Δy) of each sole in its own frame, w (..., 2): each sole's
+    planned share of the load, ΣF0_f / ΣF0). In single support the swing sole's share is 0 and
+    the stance sole's Δ is eq. (2) literally. The denominator is the sole's measured load Fr,
+    floored at ``floor`` × its planned load (a landing sole that does not carry its share yet
+    reads as the moment of the missing share, not as a division by a vanishing force); where a
+    sole has no planned load, its Δ is 0.
+    """
+    F = jnp.asarray(F)
+    F0 = jnp.asarray(F0, dtype=F.dtype)
+    d = F - F0
+    dMx = 0.5 * l3 * (d[..., 1] + d[..., 3]) - 0.5 * l3 * (d[..., 0] + d[..., 2])
+    dMy = l2 * (d[..., 2] + d[..., 3]) - l1 * (d[..., 0] + d[..., 1])
+    Fr, Fr0 = jnp.sum(F, axis=-1), jnp.sum(F0, axis=-1)
+    planned = Fr0 > _EPS_FORCE
+    den = jnp.where(planned, jnp.maximum(Fr, floor * Fr0), 1.0)
+    dz = jnp.where(planned[..., None], jnp.stack([-dMy / den, dMx / den], axis=-1), 0.0)
+    tot = jnp.sum(Fr0, axis=-1, keepdims=True)
+    w = jnp.where(tot > _EPS_FORCE, Fr0 / jnp.where(tot > _EPS_FORCE, tot, 1.0), 0.0)
+    return dz, w
+
+
 def center_of_pressure(F, points_xy):
     """Centre of pressure of vertical forces F (..., n) at points (..., n, 2); both feet in DSP.
 

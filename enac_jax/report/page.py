@@ -265,8 +265,7 @@ def write_report(run, out, video=None) -> Path:
 
 def main(args) -> int:
     """``enac-jax report``: bad input is one line and exit status 2, nothing written."""
-    from ..run.loop import MARKER as MARKER_NAME
-    from .video import check_output
+    from ..run.files import MARKER as MARKER_NAME, check_output
     if not args.run:
         raise ConfigError("report: give --run DIR")
     run = Path(args.run)

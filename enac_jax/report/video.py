@@ -33,12 +33,12 @@ import os
 import re
 import subprocess
 import sys
-import tempfile
 import time
 import warnings
 from pathlib import Path
 
 from ..config import ConfigError
+from ..run.files import check_output, check_run_folder, parse_number
 
 CONTROLLERS = ("ctc", "learned", "both")
 VIDEO_EXTS = (".mp4", ".gif")
@@ -118,54 +118,6 @@ def parse_size(text: str) -> tuple[int, int]:
             raise ConfigError(f"--size {text}: width and height must be even and in "
                               f"16..{MAX_SIDE}")
     return w, h
-
-
-def _number(flag: str, text, lo: float, hi: float, integer: bool = False):
-    try:
-        v = int(text) if integer else float(text)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{flag} {text!r}: expected {'an integer' if integer else 'a number'}") \
-            from None
-    if not (lo <= v <= hi):
-        raise ConfigError(f"{flag} {text}: must be in {lo:g}..{hi:g}")
-    return v
-
-
-def check_output(out, exts: tuple[str, ...], flag: str = "--out") -> Path:
-    """The output file ``out``: its extension one of ``exts``, its folder existing and
-    writable, and not itself a folder. Nothing is created."""
-    if not out:
-        raise ConfigError(f"{flag}: give the output file ({' or '.join('FILE' + e for e in exts)})")
-    p = Path(out)
-    if p.suffix.lower() not in exts:
-        raise ConfigError(f"{flag} {out}: unknown extension {p.suffix or '(none)'!r} "
-                          f"(one of {', '.join(exts)})")
-    if p.is_dir():
-        raise ConfigError(f"{flag} {out}: is a folder")
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise ConfigError(f"{flag} {out}: output folder {parent} does not exist")
-    try:                                # os.access says yes to root on read-only mounts
-        tempfile.TemporaryFile(dir=parent, prefix=".enac-jax-").close()
-    except OSError:
-        raise ConfigError(f"{flag} {out}: output folder {parent} is not writable") from None
-    if p.exists() and not os.access(p, os.W_OK):
-        raise ConfigError(f"{flag} {out}: file exists and is not writable")
-    return p
-
-
-def check_run_folder(run) -> Path:
-    """A run folder that ``load_run`` can read (marker, config, a checkpoint step)."""
-    from ..run.loop import MARKER
-    r = Path(run)
-    if not r.is_dir():
-        raise ConfigError(f"--run {run}: no such run folder")
-    if not (r / MARKER).exists() or not (r / "config.yaml").exists():
-        raise ConfigError(f"--run {run}: not an enac-jax run folder (no {MARKER} / config.yaml)")
-    ck = r / "checkpoints"
-    if not ck.is_dir() or not any(c.name.isdigit() for c in ck.iterdir()):
-        raise ConfigError(f"--run {run}: no checkpoint (checkpoints/ is empty)")
-    return r
 
 
 # --------------------------------------------------------------------------- frames
@@ -407,7 +359,6 @@ def _render_model(ep, size):
     """A copy of the episode's true model for drawing: an offscreen buffer for any size, the
     feet translucent (the floor markers under a sole stay visible)."""
     import copy
-    import numpy as np
     m = copy.copy(ep.mj_model)
     w, h = size
     m.vis.global_.offwidth = max(int(m.vis.global_.offwidth), w)
@@ -612,11 +563,11 @@ def main(args) -> int:
     if bool(args.run) == bool(args.config):
         raise ConfigError("render: give --run DIR or --config NAME|FILE (one of them)")
     size = parse_size(args.size)
-    fps = _number("--fps", args.fps, 1, 120)
-    speed = _number("--speed", args.speed, 0.01, 10)
-    frames = None if args.frames is None else _number("--frames", args.frames, 1, 10 ** 6, True)
-    seed = None if args.seed is None else _number("--seed", args.seed, 0, 2 ** 31 - 1, True)
-    steps = None if args.steps is None else _number("--steps", args.steps, 1, 37, True)
+    fps = parse_number("--fps", args.fps, 1, 120)
+    speed = parse_number("--speed", args.speed, 0.01, 10)
+    frames = None if args.frames is None else parse_number("--frames", args.frames, 1, 10 ** 6, True)
+    seed = None if args.seed is None else parse_number("--seed", args.seed, 0, 2 ** 31 - 1, True)
+    steps = None if args.steps is None else parse_number("--steps", args.steps, 1, 61, True)
     out = check_output(args.out, VIDEO_EXTS)
     run = check_run_folder(args.run) if args.run else None
     overrides = list(args.overrides)

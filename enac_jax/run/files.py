@@ -8,11 +8,13 @@ import fcntl
 import json
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 from ..config import ConfigError
 
 LOCK = ".lock"
+MARKER = "enac_run.json"          # marks a folder as an enac-jax run folder
 
 
 @contextlib.contextmanager
@@ -67,4 +69,54 @@ def read_metrics(path: Path) -> list[dict]:
     return rows
 
 
-__all__ = ["LOCK", "append_row", "read_metrics", "run_lock"]
+# --------------------------------------------------------------------------- command-line checks
+def parse_number(flag: str, text, lo: float, hi: float, integer: bool = False):
+    """A command-line number in [lo, hi] (an integer with ``integer``), or a one-line error."""
+    try:
+        v = int(text) if integer else float(text)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{flag} {text!r}: expected {'an integer' if integer else 'a number'}") \
+            from None
+    if not (lo <= v <= hi):
+        raise ConfigError(f"{flag} {text}: must be in {lo:g}..{hi:g}")
+    return v
+
+
+def check_output(out, exts: tuple[str, ...], flag: str = "--out") -> Path:
+    """The output file ``out``: its extension one of ``exts``, its folder existing and
+    writable, and not itself a folder. Nothing is created."""
+    if not out:
+        raise ConfigError(f"{flag}: give the output file ({' or '.join('FILE' + e for e in exts)})")
+    p = Path(out)
+    if p.suffix.lower() not in exts:
+        raise ConfigError(f"{flag} {out}: unknown extension {p.suffix or '(none)'!r} "
+                          f"(one of {', '.join(exts)})")
+    if p.is_dir():
+        raise ConfigError(f"{flag} {out}: is a folder")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise ConfigError(f"{flag} {out}: output folder {parent} does not exist")
+    try:                                # os.access says yes to root on read-only mounts
+        tempfile.TemporaryFile(dir=parent, prefix=".enac-jax-").close()
+    except OSError:
+        raise ConfigError(f"{flag} {out}: output folder {parent} is not writable") from None
+    if p.exists() and not os.access(p, os.W_OK):
+        raise ConfigError(f"{flag} {out}: file exists and is not writable")
+    return p
+
+
+def check_run_folder(run) -> Path:
+    """A run folder that ``load_run`` can read (marker, config, a checkpoint step)."""
+    r = Path(run)
+    if not r.is_dir():
+        raise ConfigError(f"--run {run}: no such run folder")
+    if not (r / MARKER).exists() or not (r / "config.yaml").exists():
+        raise ConfigError(f"--run {run}: not an enac-jax run folder (no {MARKER} / config.yaml)")
+    ck = r / "checkpoints"
+    if not ck.is_dir() or not any(c.name.isdigit() for c in ck.iterdir()):
+        raise ConfigError(f"--run {run}: no checkpoint (checkpoints/ is empty)")
+    return r
+
+
+__all__ = ["LOCK", "MARKER", "append_row", "read_metrics", "run_lock", "parse_number",
+           "check_output", "check_run_folder"]

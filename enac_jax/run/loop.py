@@ -30,10 +30,8 @@ import numpy as np
 from .. import distributed
 from ..config import Config, ConfigError, diff, dump, load
 from . import checkpoint
-from .files import LOCK, append_row, read_metrics, run_lock
+from .files import LOCK, MARKER, append_row, read_metrics, run_lock
 from .trainer import Trainer
-
-MARKER = "enac_run.json"
 
 
 class Terminated(KeyboardInterrupt):
