@@ -118,32 +118,6 @@ def test_first_step_close_to_the_one_step_window(setup):
     assert np.linalg.norm(ref.zmp_mb - ref.zmp_plan, axis=1).max() < 0.02
 
 
-def test_ctc_walks_a_two_step_window():
-    """MJX (one compile): CTC alone over a 2-step window (the quick config's model mismatch and
-    initial deviation) with the stance sole switching at the second lift-off: no fall, and in each
-    step's single support the weight rests on that step's stance sole. (With the window's first
-    stance sole kept static, the closed form holds the swinging right foot rigid and it falls.)"""
-    import jax
-
-    from enac_jax.biped import episode as env
-
-    cfg = config.load("quick", ["gait.window_steps=2", "gait.n_steps=7"])
-    ep = env.Episode(cfg)
-    assert ep.dynamic_stance and ep.horizon == ep.ref.horizon
-    f = jax.jit(lambda key: ep.rollout(ep.params.nominal(), key, lambda dx, dy: -(dx ** 2 + dy ** 2),
-                                       mode="ctc", record=True))
-    psi, R, st, fell, traj = f(jax.random.PRNGKey(0))
-    s = env.summarize(jax.device_get(st), np.asarray(fell), ep.horizon)
-    assert s["fell"] == 0 and bool(np.all(np.asarray(traj["live"])))
-    assert s["zmp_rms_mm"] < 80.0                                      # measured 52 mm
-    F = np.asarray(traj["F"]).sum(axis=2)                              # (T, 2) load per sole
-    weight = ep.spec.mass * 9.81
-    for a, b in zip(_starts(ep.ref), np.append(_starts(ep.ref)[1:], ep.horizon)):
-        ssp = np.arange(a, b)[ep.ref.phase[a:b] == 0][20:]             # after the lift-off
-        k = ep.ref.stance[a]
-        assert np.median(F[ssp, k]) > 0.9 * weight and np.median(F[ssp, 1 - k]) < 0.02 * weight
-
-
 def test_mirrored_policy_on_the_other_stance_leg():
     """actor.mirror (multi-step window): on the second step (the other stance sole) the ACTOR sees
     (Δx, −Δy) and its torques land on the mirrored joints; on the first step it is unchanged; with

@@ -567,7 +567,7 @@ def main(args) -> int:
     speed = parse_number("--speed", args.speed, 0.01, 10)
     frames = None if args.frames is None else parse_number("--frames", args.frames, 1, 10 ** 6, True)
     seed = None if args.seed is None else parse_number("--seed", args.seed, 0, 2 ** 31 - 1, True)
-    steps = None if args.steps is None else parse_number("--steps", args.steps, 1, 61, True)
+    steps = None if args.steps is None else parse_number("--steps", args.steps, 1, 59, True)
     out = check_output(args.out, VIDEO_EXTS)
     run = check_run_folder(args.run) if args.run else None
     overrides = list(args.overrides)

@@ -51,7 +51,7 @@ PUSH_DURATION = 0.1          # s
 PUSH_RESOLUTION = 0.25       # N·s
 PUSH_MAX = 8.0               # N·s
 PUSH_STEP = 2                # the window's step (0-based) whose single support is pushed
-MAX_STEPS = 61               # gait.window_steps' range
+MAX_STEPS = 59               # gait.n_steps (<= 64) − window_step 3 − 2
 
 
 def window_config(cfg: Config, controller: str, steps: int, nominal: bool = False) -> Config:
@@ -88,9 +88,10 @@ def step_ends(ref) -> np.ndarray:
     return np.append(np.flatnonzero(np.diff(st) != 0) + 1, ref.horizon)
 
 
-def make_program(tr, mode: str):
+def make_program(tr, mode: str, record: bool = False):
     """``f(θ, params batch, keys) -> per-episode sums``: the walk's rollouts (``mode`` 'ctc':
-    u = 0, 'mean': the ACTOR at σ = 0) reduced to what the JSON reports, jitted."""
+    u = 0, 'mean': the ACTOR at σ = 0) reduced to what the JSON reports, jitted; with
+    ``record`` also the per-sample sole forces ``F`` (H, 2, 4) and ``live`` (H,)."""
     from ..biped import zmp
     ep = tr.ep
     sp = ep.spec
@@ -103,10 +104,13 @@ def make_program(tr, mode: str):
         dz, w = zmp.sole_zmp_errors(traj["F"], p.F0.reshape(H, 2, 4), sp.l1, sp.l2, sp.l3)
         live = traj["live"].astype(jnp.float32)
         e2 = jnp.sum(w[..., None] * dz ** 2, axis=-2)            # (H, 2)
-        return dict(n=st.n, fell=fell, sx2=jnp.sum(live * e2[:, 0]),
-                    sy2=jnp.sum(live * e2[:, 1]), cx2=st.sx2, cy2=st.sy2,
-                    max_x=jnp.max(live * jnp.sqrt(e2[:, 0])),
-                    max_y=jnp.max(live * jnp.sqrt(e2[:, 1])))
+        out = dict(n=st.n, fell=fell, sx2=jnp.sum(live * e2[:, 0]),
+                   sy2=jnp.sum(live * e2[:, 1]), cx2=st.sx2, cy2=st.sy2,
+                   max_x=jnp.max(live * jnp.sqrt(e2[:, 0])),
+                   max_y=jnp.max(live * jnp.sqrt(e2[:, 1])))
+        if record:
+            out.update(F=traj["F"], live=traj["live"])
+        return out
     return jax.jit(jax.vmap(one, in_axes=(None, 0, 0)))
 
 
@@ -173,11 +177,17 @@ def push_window(ep, step: int) -> tuple[float, int]:
     return max(0.0, mid * dt - PUSH_DURATION / 2), int(np.asarray(ep.params.stance)[a])
 
 
-def push_sweep(run_batch, ep, params, step: int, progress: bool) -> dict:
-    """The largest impulse [N·s] on the grid that every seed survives, per direction."""
+DIRECTIONS = ("forward", "outward", "inward")
+
+
+def push_sweep(run_batch, ep, params, step: int = PUSH_STEP, progress: bool = False,
+               directions=DIRECTIONS) -> dict:
+    """The largest impulse [N·s] on the grid that every seed survives, per direction
+    (``run_batch(params) -> {"fell": (S,), …}`` runs the batch of conditions ``params``)."""
     start, stance = push_window(ep, step)
     out_y = -1.0 if stance == 0 else 1.0        # the stance foot's outer side
     dirs = {"forward": (1.0, 0.0), "outward": (0.0, out_y), "inward": (0.0, -out_y)}
+    dirs = {k: dirs[k] for k in directions}
     levels = np.arange(0.0, PUSH_MAX + 1e-9, PUSH_RESOLUTION)
     result, tried = {}, {}
     bar = None
@@ -209,8 +219,9 @@ def push_sweep(run_batch, ep, params, step: int, progress: bool) -> dict:
         result[name] = float(levels[lo])
     if bar is not None:
         bar.close()
-    return {"push_survived_ns": {"forward": result["forward"],
-                                 "lateral": min(result["outward"], result["inward"])},
+    lateral = [result[k] for k in ("outward", "inward") if k in result]
+    return {"push_survived_ns": {**({"forward": result["forward"]} if "forward" in result else {}),
+                                 **({"lateral": min(lateral)} if lateral else {})},
             "push_survived_by_direction_ns": result, "push_capped_at_ns": PUSH_MAX,
             "push": {"duration_s": PUSH_DURATION, "start_s": round(start, 4), "step": step,
                      "lateral_sign_y": out_y, "tried": tried}}
@@ -295,5 +306,6 @@ def main(args) -> int:
     return 0
 
 
-__all__ = ["walk", "window_config", "seed_conditions", "make_program", "summary",
+__all__ = ["walk", "window_config", "seed_conditions", "make_program", "summary", "push_sweep",
+           "episode_rows", "step_ends", "compile_program", "DIRECTIONS",
            "CONTROLLERS", "DEFAULT_FIRST_SEED"]

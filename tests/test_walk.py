@@ -1,0 +1,187 @@
+"""`enac-jax walk` (enac_jax.studies.walk).
+
+* Bad input, in-process: one line on stderr, exit status 2, nothing written.
+* ``zmp.sole_zmp_errors`` against eq. (2) written as moments of the sensing points' offsets in
+  float64 numpy (random forces, single and double support, a sole that does not carry its share).
+* One compiled program (the stabilised CTC, a 4-step window, 2 seeds, per-sample records): no
+  fall, each step's single support on that step's stance sole (the stance switches at every
+  lift-off), the per-sole ZMP RMS of each episode against float64 numpy eq. (2) of its recorded
+  forces, each seed its own model error and start, and the push sweep's bisection consistent with
+  the falls it saw.
+"""
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from enac_jax import cli, config
+from enac_jax.biped import zmp
+from enac_jax.studies import walk
+
+
+# --------------------------------------------------------------------------- bad input
+def _bad(capsys, tmp_path, monkeypatch, *args):
+    monkeypatch.chdir(tmp_path)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    rc = cli.main(["walk", *args])
+    err = capsys.readouterr().err
+    lines = [l for l in err.strip().splitlines() if not l.startswith("Failed to import")]
+    assert rc == 2, (args, err)
+    assert len(lines) == 1 and lines[0].startswith("enac-jax: error:"), (args, err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before, args
+    return lines[0]
+
+
+def test_walk_bad_input(capsys, tmp_path, monkeypatch):
+    not_run = tmp_path / "not_a_run"
+    not_run.mkdir()
+    cases = [
+        (("--controller", "sideways"), "--controller"),
+        (("--controller", "learned"), "--run DIR"),
+        (("--config", "quick", "--run", str(not_run)), "not both"),
+        (("--run", str(tmp_path / "missing")), "no such run folder"),
+        (("--run", str(not_run)), "not an enac-jax run folder"),
+        (("--steps", "0"), "--steps"),
+        (("--steps", str(walk.MAX_STEPS + 1)), "--steps"),
+        (("--steps", "ten"), "--steps"),
+        (("--seeds", "0"), "--seeds"),
+        (("--seeds", "2.5"), "--seeds"),
+        (("--first-seed", "-1"), "--first-seed"),
+        (("--steps", "2", "--push-sweep"), "--push-sweep"),
+        (("--config", "quik"), "unknown config"),
+        (("--config", str(tmp_path / "none.yaml")), "not found"),
+        (("--set", "gait.speed=9"), "gait.speed"),
+        (("--set", "controller.contacts=reference"), "controller.dcm.cop_limit"),
+        (("--set", "model.path=nowhere.xml"), "model.path"),
+    ]
+    for args, needle in cases:
+        line = _bad(capsys, tmp_path, monkeypatch, *args)
+        assert needle in line, (args, line)
+
+
+# --------------------------------------------------------------------------- eq. (2) per sole
+def _eq2_numpy(F, F0, offsets, floor=0.25):
+    """Per sole: Δ = Σ_i r_i (F_i − F0_i) / max(Fr, floor·Fr0), r_i the sensing point's offset
+    from the sole centre (x forward, y left); 0 where the sole has no planned load."""
+    F, F0 = np.asarray(F, np.float64), np.asarray(F0, np.float64)
+    d = F - F0
+    Fr, Fr0 = F.sum(-1), F0.sum(-1)
+    den = np.where(Fr0 > 1e-6, np.maximum(Fr, floor * Fr0), 1.0)
+    dz = np.einsum("...i,ik->...k", d, np.asarray(offsets, np.float64)) / den[..., None]
+    dz = np.where((Fr0 > 1e-6)[..., None], dz, 0.0)
+    w = Fr0 / np.maximum(Fr0.sum(-1, keepdims=True), 1e-12)
+    return dz, w
+
+
+def test_sole_zmp_errors_is_eq2_per_sole():
+    rng = np.random.default_rng(3)
+    off = np.array([[0.06, -0.03], [0.06, 0.03], [-0.05, -0.03], [-0.05, 0.03]])
+    F = rng.uniform(0, 30, (64, 2, 4))
+    F0 = rng.uniform(0, 30, (64, 2, 4))
+    F0[:16, 1] = 0.0                        # single support on the right sole
+    F[16:24, 0] *= 0.05                     # a sole far below its planned share
+    dz, w = zmp.sole_zmp_errors(jnp.asarray(F, jnp.float32), jnp.asarray(F0, jnp.float32),
+                                0.06, 0.05, 0.06)
+    ref_dz, ref_w = _eq2_numpy(F, F0, off)
+    np.testing.assert_allclose(np.asarray(dz), ref_dz, atol=2e-6)
+    np.testing.assert_allclose(np.asarray(w), ref_w, atol=1e-6)
+    assert np.all(np.asarray(dz)[:16, 1] == 0.0) and np.allclose(np.asarray(w)[:16, 0], 1.0)
+    # with the measured load equal to the planned one, eq. (2) is CoP(F) − CoP(F0) on the sole
+    G = F0[32:, 0] + rng.normal(0, 2, (32, 4))
+    G *= (F0[32:, 0].sum(-1) / G.sum(-1))[:, None]
+    dzg, _ = zmp.sole_zmp_errors(jnp.asarray(G), jnp.asarray(F0[32:, 0]), 0.06, 0.05, 0.06)
+    cop = lambda f: f @ off / f.sum(-1, keepdims=True)
+    np.testing.assert_allclose(np.asarray(dzg), cop(G) - cop(F0[32:, 0]), atol=2e-6)
+
+
+# --------------------------------------------------------------------------- one compiled walk
+STEPS, SEEDS = 4, [walk.DEFAULT_FIRST_SEED, walk.DEFAULT_FIRST_SEED + 1]
+
+
+@pytest.fixture(scope="module")
+def walked():
+    from enac_jax.biped.episode import Episode
+    from enac_jax.run.trainer import Trainer
+    cfg = walk.window_config(config.load("quick"), "stabilised", STEPS)
+    tr = Trainer(cfg, Episode(cfg))
+    params, keys = walk.seed_conditions(tr.ep, cfg, SEEDS)
+    f = walk.make_program(tr, "ctc", record=True)
+    run_batch = lambda p: jax.device_get(f(tr.theta0, p, keys))
+    return cfg, tr, params, keys, run_batch, run_batch(params)
+
+
+def test_window_config():
+    cfg = config.load("quick")
+    for ctl, stab in (("ctc", "none"), ("stabilised", "dcm")):
+        w = walk.window_config(cfg, ctl, 12)
+        assert w.controller.stabiliser == stab and w.gait.window_steps == 12
+        assert w.gait.n_steps == cfg.gait.window_step + 12 + 2
+    n = walk.window_config(cfg, "ctc", 3, nominal=True)
+    assert n.model_error.mass_rel == n.init.joint_dev == n.init.vel_dev == 0.0
+    assert walk.window_config(cfg, "ctc", walk.MAX_STEPS).gait.n_steps <= 64
+
+
+def test_stabilised_walk_and_per_sole_metric(walked):
+    cfg, tr, params, keys, run_batch, out = walked
+    ep = tr.ep
+    ends = walk.step_ends(ep.ref)
+    assert len(ends) == STEPS
+    rows = walk.episode_rows(out, SEEDS, ends)
+    assert [r["fell"] for r in rows] == [False, False]
+    assert [r["steps_completed"] for r in rows] == [STEPS, STEPS]
+    assert np.asarray(out["live"]).all()
+    weight = ep.spec.mass * 9.81
+    F0 = np.asarray(params.F0[0]).reshape(-1, 2, 4)
+    for i, r in enumerate(rows):
+        F = np.asarray(out["F"][i], np.float64)
+        # each step's single support (after the lift-off) rests on that step's stance sole
+        load = F.sum(axis=2)
+        for a, b in zip(np.append(0, ends[:-1]), ends):
+            ssp = np.arange(a, b)[ep.ref.phase[a:b] == 0][20:]
+            k = ep.ref.stance[a]
+            assert np.median(load[ssp, k]) > 0.9 * weight
+            assert np.median(load[ssp, 1 - k]) < 0.02 * weight
+        # the reported RMS is the load-weighted per-sole eq. (2) over the live samples
+        dz, w = _eq2_numpy(F, F0, ep.spec.sole_offsets)
+        e2 = (w[..., None] * dz ** 2).sum(axis=1)
+        np.testing.assert_allclose([r["zmp_rms_x_mm"], r["zmp_rms_y_mm"]],
+                                   np.sqrt(e2.mean(axis=0)) * 1e3, rtol=2e-4)
+        assert 2.0 < r["zmp_rms_x_mm"] < 60.0 and r["zmp_rms_y_mm"] < 40.0   # measured ~22, ~10
+    s = walk.summary(rows)
+    assert s["episodes"] == 2 and s["fell"] == 0 and s["steps_completed_min"] == STEPS
+    assert json.loads(json.dumps(s)) == s
+
+
+def test_each_seed_its_own_condition(walked):
+    cfg, tr, params, keys, run_batch, out = walked
+    ep = tr.ep
+    again, _ = walk.seed_conditions(ep, cfg, SEEDS)
+    for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(again)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))          # reproducible
+    one = lambda i: jax.tree_util.tree_map(lambda x: x[i], params)
+    h0, h1 = (np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(one(i).hat)])
+              for i in (0, 1))
+    exact = ep.condition(model_error=dataclasses.replace(cfg.model_error, mass_rel=0.0,
+                                                         com_rel=0.0, inertia_rel=0.0)).hat
+    h_ex = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(exact)])
+    assert not np.allclose(h0, h1) and not np.allclose(h0, h_ex)
+    d0, d1 = (np.asarray(ep.initial_deviation(one(i), keys[i])[0]) for i in (0, 1))
+    assert not np.allclose(d0, d1)
+    assert np.abs(d0).max() <= cfg.init.joint_dev and np.abs(d0).max() > 0.3 * cfg.init.joint_dev
+    assert out["sx2"][0] != out["sx2"][1]
+
+
+def test_push_sweep_bisection(walked):
+    cfg, tr, params, keys, run_batch, out = walked
+    res = walk.push_sweep(run_batch, tr.ep, params, directions=("forward",))
+    best = res["push_survived_ns"]["forward"]
+    tried = res["push"]["tried"]["forward"]
+    assert best % walk.PUSH_RESOLUTION == 0 and 0.0 <= best <= walk.PUSH_MAX
+    for t in tried:          # every impulse tried up to the answer was survived, above it not
+        assert (t["fell"] == 0) == (t["impulse_ns"] <= best), (best, tried)
+    if best < walk.PUSH_MAX:
+        assert any(abs(t["impulse_ns"] - best - walk.PUSH_RESOLUTION) < 1e-9 for t in tried)
+    assert best >= 1.0                       # measured 2.5 N·s (seeds 10000-10003)
