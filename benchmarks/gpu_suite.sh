@@ -21,6 +21,9 @@
 #               --set overrides, "-" the config as it is; default: as is, sim.warmstart=false,
 #               sim.ls_iterations=2, sim.ls_iterations=1): bare/full env-steps/s at 16384 and CTC
 #               alone's table -> solverN.setting, solverN_throughput.json, solverN_ctc.json
+#   walk        (not in the default) enac-jax walk on --config $WALK_CONFIG (default quick, the
+#               CPU rows' config): ctc and stabilised, 20 steps, 32 seeds, --push-sweep; then the
+#               nominal 50-step walk of both -> walk_{ctc,stabilised}[_nominal50].json
 #
 # Every step also leaves device.txt (GPU name, memory and clock from nvidia-smi, date, Python,
 # XLA_FLAGS, git commit). Environment: CONFIG (default gpu: a config name or a YAML path),
@@ -112,8 +115,21 @@ for s in "${STEPS[@]}"; do
           "$PY" benchmarks/ctc_table.py --config "$CONFIG" "${sets[@]}" --forms hybrid \
           --out "$DIR/${tag}_ctc.json" && grep -E '^\| hybrid' "$DIR/${tag}_ctc.log"
       done ;;
+    walk)
+      for ctl in ctc stabilised; do
+        step "walk $ctl" "$DIR/walk_$ctl.log" sh -c "$PY -m enac_jax.cli walk --config \
+          ${WALK_CONFIG:-quick} --controller $ctl --steps 20 --seeds 32 --push-sweep \
+          > $DIR/walk_$ctl.json" \
+          && show "$DIR/walk_$ctl.json" fell steps_completed_mean steps_completed_min \
+               zmp_rms_x_mm zmp_rms_y_mm push_survived_ns push_survived_by_direction_ns walk_s seconds
+        step "walk $ctl nominal 50" "$DIR/walk_${ctl}_nominal50.log" sh -c "$PY -m enac_jax.cli \
+          walk --config ${WALK_CONFIG:-quick} --controller $ctl --steps 50 --seeds 1 --nominal \
+          > $DIR/walk_${ctl}_nominal50.json" \
+          && show "$DIR/walk_${ctl}_nominal50.json" fell steps_completed_min zmp_rms_x_mm \
+               zmp_rms_y_mm walk_s seconds
+      done ;;
     *)
-      echo "!! unknown step '$s' (throughput, profile, learning, solvers)"; failed=1 ;;
+      echo "!! unknown step '$s' (throughput, profile, learning, solvers, walk)"; failed=1 ;;
   esac
 done
 echo "== done ($(date -u +%T)): $DIR"

@@ -4,7 +4,15 @@ seconds)."""
 import os
 from pathlib import Path
 
-import jax
+# XLA's CPU compile is single-threaded and most of the suite's time: LLVM at -O1 without its
+# expensive passes compiles the update program in ~30 s instead of ~40 s, and runs it ~5 % slower
+# (2-core machine; no fast-math, so the same floating-point results). Set before JAX starts its
+# backend; the CLI subprocesses of the tests inherit it, so they share the cached programs.
+os.environ["XLA_FLAGS"] = " ".join(filter(None, [
+    os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=1",
+    "--xla_llvm_disable_expensive_passes=true"]))
+
+import jax  # noqa: E402
 
 _CACHE = Path(os.environ.get("ENAC_JAX_TEST_CACHE", Path(__file__).resolve().parent.parent
                              / ".pytest_cache" / "jax_cache"))

@@ -172,26 +172,40 @@ class Trainer:
     def compile(self, ts: TrainState, traces: bool = True, tick=None) -> float:
         """Compile the update for ``ts`` (and, with ``traces``, the σ = 0 recorded rollout of
         the nominal condition that ``train()`` writes as traces_first/last) before the first
-        call, the two side by side. Tracing and lowering are Python and run one after the other;
-        XLA's compile of one program uses one CPU core and releases the GIL, so on two cores the
-        two cold compiles take about as long as the longer one. The calls that follow run the
-        compiled programs (or load them from the persistent cache). ``tick(seconds)`` is called
-        about once a second while waiting (progress). Returns the seconds taken."""
+        call, the two side by side. Tracing and lowering are Python (they hold the GIL); XLA's
+        compile of one program uses one CPU core and releases it. So the update is traced
+        first, and the trace rollout is traced while the update compiles, then compiled beside
+        it: on two cores the whole takes about the update's tracing plus its compile. The calls
+        that follow run the compiled programs (or load them from the persistent cache).
+        ``tick(seconds)`` is called about once a second while waiting (progress), tracing
+        included. Returns the seconds taken."""
         import threading
         import time
         t0 = time.time()
-        lowered = [self.update.lower(ts)]
-        if traces:
-            lowered.append(self._trace_rollout(self._ev.lower, ts.theta))
         errors = []
+        traced = threading.Event()
 
-        def run(low):
+        def update():
             try:
+                low = self.update.lower(ts)
+                traced.set()
                 low.compile()
             except BaseException as e:      # re-raised in the calling thread
                 errors.append(e)
+            finally:
+                traced.set()
+
+        def trace_program():
+            traced.wait()
+            try:
+                if not errors:
+                    self._trace_rollout(self._ev.lower, ts.theta).compile()
+            except BaseException as e:
+                errors.append(e)
         # daemon threads: a Ctrl-C while compiling does not wait for XLA to finish
-        threads = [threading.Thread(target=run, args=(low,), daemon=True) for low in lowered]
+        threads = [threading.Thread(target=update, daemon=True)]
+        if traces:
+            threads.append(threading.Thread(target=trace_program, daemon=True))
         for t in threads:
             t.start()
         for t in threads:
