@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 
-CFG_HELP = "a packaged config by name (compare, gpu, paper, quick) or a YAML file"
+CFG_HELP = "a packaged config by name (compare, gpu, paper, quick, walk) or a YAML file"
 
 
 def _parser():

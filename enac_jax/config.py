@@ -163,6 +163,9 @@ class ModelErrorConfig:
     inertia_rel: float = f(0.10, lo=0.0, hi=0.9)
     seed: int = f(0, lo=0)                     # per-link errors drawn from this seed; -1: fixed sign
     random: bool = True
+    # walking episodes: every rollout draws its own estimated model from its key (per link,
+    # uniform in ±*_rel), so the compensator is learned over model errors, not for one of them
+    per_rollout: bool = False
 
 
 @dataclass(frozen=True)
@@ -214,6 +217,15 @@ class RewardConfig:
     y_medium: float = f(0.025, lo=0.0, lo_open=True)
     y_huge: float = f(0.060, lo=0.0, lo_open=True)
     good: float = f(-0.5, lo=-1.0, hi=0.0)
+    # the ZMP error the reward and the ACTOR's input come from: "combined", the CoP of both feet
+    # against the CoP of F0 (one error, the default); "sole", the paper's eq. (2) on each sole
+    # against its own share of F0 (zmp.sole_zmp_errors): the reward is the load-share weighted
+    # reward of the soles, the ACTOR's input their load-share weighted error
+    zmp: Literal["combined", "sole"] = "combined"
+    # after a fall every control step left in the window counts as BAD (r = −1), and fallen
+    # rollouts are learned from instead of masked out, so falling never scores better than
+    # walking on (the default masks them: a fall is a shorter sum of r ∈ [−1, 0])
+    fall_penalty: bool = False
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ def test_configs_by_name_or_path(tmp_path, monkeypatch):
     with pytest.raises(config.ConfigError) as e:
         config.load("quik")
     msg = str(e.value)
-    assert "\n" not in msg and "'quik'" in msg and "compare, gpu, paper, quick" in msg
+    assert "\n" not in msg and "'quik'" in msg and "compare, gpu, paper, quick, walk" in msg
     with pytest.raises(config.ConfigError, match="not found"):
         config.load("nowhere/quick.yaml")
 

@@ -3,11 +3,14 @@
 * Bad input, in-process: one line on stderr, exit status 2, nothing written.
 * ``zmp.sole_zmp_errors`` against eq. (2) written as moments of the sensing points' offsets in
   float64 numpy (random forces, single and double support, a sole that does not carry its share).
-* One compiled program (the stabilised CTC, a 4-step window, 2 seeds, per-sample records): no
-  fall, each step's single support on that step's stance sole (the stance switches at every
-  lift-off), the per-sole ZMP RMS of each episode against float64 numpy eq. (2) of its recorded
-  forces, each seed its own model error and start, and the push sweep's bisection consistent with
-  the falls it saw.
+* ``Episode.draw_model`` (``model_error.per_rollout``): each key its own estimated model within
+  the configured relative errors, the world body untouched; off, the condition's own model.
+* One compiled program (``--config walk``'s stabilised CTC, a 4-step window, 2 seeds, per-sample
+  records): no fall, each step's single support on that step's stance sole (the stance switches
+  at every lift-off), the per-sole ZMP RMS of each episode against float64 numpy eq. (2) of its
+  recorded forces, the per-sole reward and ACTOR input (``reward.zmp: sole``) from the same
+  forces, each seed its own model error and start, the push sweep's bisection consistent with the
+  falls it saw, and after a fall every step left scored BAD (``reward.fall_penalty``).
 """
 import dataclasses
 import json
@@ -105,7 +108,8 @@ STEPS, SEEDS = 4, [walk.DEFAULT_FIRST_SEED, walk.DEFAULT_FIRST_SEED + 1]
 def walked():
     from enac_jax.biped.episode import Episode
     from enac_jax.run.trainer import Trainer
-    cfg = walk.window_config(config.load("quick"), "stabilised", STEPS)
+    cfg = walk.window_config(config.load("walk"), "stabilised", STEPS)
+    assert cfg.reward.zmp == "sole" and cfg.reward.fall_penalty
     tr = Trainer(cfg, Episode(cfg))
     params, keys = walk.seed_conditions(tr.ep, cfg, SEEDS)
     f = walk.make_program(tr, "ctc", record=True)
@@ -150,6 +154,14 @@ def test_stabilised_walk_and_per_sole_metric(walked):
         np.testing.assert_allclose([r["zmp_rms_x_mm"], r["zmp_rms_y_mm"]],
                                    np.sqrt(e2.mean(axis=0)) * 1e3, rtol=2e-4)
         assert 2.0 < r["zmp_rms_x_mm"] < 60.0 and r["zmp_rms_y_mm"] < 40.0   # measured ~22, ~10
+        # reward.zmp sole: r = Σ_f w_f r(Δ_f), the ACTOR's input Σ_f w_f Δ_f
+        from enac_jax.learn import fuzzy
+        r_ref = (w * np.asarray(fuzzy.zmp_reinforcement(dz[..., 0], dz[..., 1],
+                                                        tr.hp.reward))).sum(axis=1)
+        np.testing.assert_allclose(np.asarray(out["r"][i]), r_ref, atol=2e-5)
+        np.testing.assert_allclose(np.asarray(out["dzmp"][i]), (w[..., None] * dz).sum(axis=1),
+                                   atol=2e-6)
+        np.testing.assert_allclose(float(out["R"][i]), r_ref.sum(), rtol=1e-4)
     s = walk.summary(rows)
     assert s["episodes"] == 2 and s["fell"] == 0 and s["steps_completed_min"] == STEPS
     assert json.loads(json.dumps(s)) == s
@@ -185,3 +197,40 @@ def test_push_sweep_bisection(walked):
     if best < walk.PUSH_MAX:
         assert any(abs(t["impulse_ns"] - best - walk.PUSH_RESOLUTION) < 1e-9 for t in tried)
     assert best >= 1.0                       # measured 2.5 N·s (seeds 10000-10003)
+    # a push every seed falls from: each control step from the fall on is BAD (r = −1)
+    start, _ = walk.push_window(tr.ep, walk.PUSH_STEP)
+    f = walk.PUSH_MAX / walk.PUSH_DURATION
+    one = tr.ep.condition(jax.tree_util.tree_map(lambda x: x[0], params),
+                          push=config.PushConfig(force=(f, 0.0), start=start,
+                                                 duration=walk.PUSH_DURATION))
+    pb = params.replace(push_force=jnp.broadcast_to(one.push_force, params.push_force.shape),
+                        push_window=jnp.broadcast_to(one.push_window, params.push_window.shape))
+    o = run_batch(pb)
+    assert np.asarray(o["fell"]).all()
+    H = tr.ep.horizon
+    for i in range(2):
+        live, r = np.asarray(o["live"][i]), np.asarray(o["r"][i])
+        n = int(live.sum())
+        assert n < H - 100 and np.all(r[~live] == -1.0) and np.all(r[live] >= -1.0)
+        np.testing.assert_allclose(float(o["R"][i]), r[live].sum() - (H - n), rtol=1e-5)
+
+
+def test_draw_model_per_rollout():
+    from enac_jax.biped.episode import Episode
+    cfg = config.load("walk", ["gait.window_steps=1", "gait.n_steps=6"])
+    ep = Episode(cfg)
+    p = ep.params
+    assert bool(p.hat_random)
+    m = ep.mj_model
+    a, b = (ep.draw_model(p, jax.random.PRNGKey(i)).hat for i in (0, 1))
+    for h in (a, b):
+        rel = np.asarray(h.mass) / np.where(m.body_mass > 0, m.body_mass, 1.0) - 1.0
+        assert np.abs(rel[m.body_mass > 0]).max() <= cfg.model_error.mass_rel + 1e-6
+        assert np.abs(rel[m.body_mass > 0]).max() > 0.5 * cfg.model_error.mass_rel
+        assert float(h.mass[0]) == float(m.body_mass[0])                  # the world body
+        np.testing.assert_allclose(np.asarray(h.inertia)[0], m.body_inertia[0])
+    assert not np.allclose(np.asarray(a.mass), np.asarray(b.mass))
+    off = p.replace(hat_random=jnp.zeros((), bool))
+    same = ep.draw_model(off, jax.random.PRNGKey(0)).hat
+    for x, y in zip(jax.tree_util.tree_leaves(same), jax.tree_util.tree_leaves(p.hat)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

@@ -97,7 +97,9 @@ class EnvParams:
     planned centre of mass ``com_ref`` and its velocity ``com_vel_ref`` (H, 3) (the stabiliser's);
     ``sole_z0``: the height the first stance sole starts at (plan minus the static penetration).
     Controller: ``kp``, ``kv`` (nv,), ``torque_limit`` (nu,). Model error: ``hat``, the estimated
-    model's inertial parameters. Initial state: ``init_dev`` = (Δq, Δq̇) of the leg joints,
+    model's inertial parameters; with ``hat_random`` every rollout draws its own instead (per
+    link, the true mass, CoM offset and inertia × (1 + U(−1, 1) × ``hat_scale`` = (mass, com,
+    inertia) relative errors), from its key. Initial state: ``init_dev`` = (Δq, Δq̇) of the leg joints,
     used when ``init_random`` is false; else drawn uniformly in ±``init_scale`` = (joint, velocity)
     from the reset key. Push: the world wrench ``push_force`` (nbody, 6) on while the control step
     k is in [``push_window[0]``, ``push_window[1]``) (an empty window: no push).
@@ -116,6 +118,8 @@ class EnvParams:
     kv: jax.Array
     torque_limit: jax.Array
     hat: ctl.EstimatedInertia
+    hat_random: jax.Array
+    hat_scale: jax.Array
     init_dev: tuple
     init_random: jax.Array
     init_scale: jax.Array
@@ -222,6 +226,8 @@ class Episode:
                                      * cfg.controller.torque_limit_scale, f32),
             hat=ctl.estimated_inertia(m, me.mass_rel, me.com_rel, me.inertia_rel,
                                       seed=me.seed if me.random else None),
+            hat_random=jnp.asarray(me.per_rollout),
+            hat_scale=jnp.asarray([me.mass_rel, me.com_rel, me.inertia_rel], f32),
             init_dev=fixed_dev, init_random=jnp.asarray(cfg.init.mode == "random"),
             init_scale=jnp.asarray([cfg.init.joint_dev, cfg.init.vel_dev], f32),
             **self._push_arrays(cfg.push))
@@ -252,7 +258,10 @@ class Episode:
             me = model_error
             p = p.replace(hat=ctl.estimated_inertia(self.mj_model, me.mass_rel, me.com_rel,
                                                     me.inertia_rel,
-                                                    seed=me.seed if me.random else None))
+                                                    seed=me.seed if me.random else None),
+                          hat_random=jnp.asarray(me.per_rollout),
+                          hat_scale=jnp.asarray([me.mass_rel, me.com_rel, me.inertia_rel],
+                                                jnp.float32))
         if push is not None:
             p = p.replace(**self._push_arrays(push))
         return p
@@ -295,6 +304,22 @@ class Episode:
         draw = (jax.random.uniform(k1, (n,), minval=-1, maxval=1) * params.init_scale[0],
                 jax.random.uniform(k2, (n,), minval=-1, maxval=1) * params.init_scale[1])
         return tuple(jnp.where(params.init_random, d, f) for d, f in zip(draw, params.init_dev))
+
+    def draw_model(self, params: EnvParams, key) -> EnvParams:
+        """``params`` with the estimated model drawn from ``key`` where ``params.hat_random``
+        (per link and parameter uniform in ±``hat_scale``, the distribution
+        :func:`enac_jax.dynamics.inertial_errors` draws a seed's errors from; the world body
+        untouched), else unchanged. Called by :meth:`rollout` with ``model_error.per_rollout``."""
+        m = self.mj_model
+        u = jax.random.uniform(key, (3, m.nbody), minval=-1, maxval=1).at[:, 0].set(0.0)
+        e = 1.0 + u * params.hat_scale[:, None]
+        f32 = jnp.float32
+        drawn = ctl.EstimatedInertia(mass=jnp.asarray(m.body_mass, f32) * e[0],
+                                     ipos=jnp.asarray(m.body_ipos, f32) * e[1][:, None],
+                                     inertia=jnp.asarray(m.body_inertia, f32) * e[2][:, None])
+        hat = jax.tree_util.tree_map(lambda a, b: jnp.where(params.hat_random, a, b), drawn,
+                                     params.hat)
+        return params.replace(hat=hat)
 
     def reset(self, params: EnvParams, key) -> EnvState:
         dq, dv = self.initial_deviation(params, key)
@@ -367,8 +392,13 @@ class Episode:
             d = mjx.step(mx, d)
         F = zmp.sole_forces(sp, mx, d)
         pts = zmp.sole_points_world(sp, d)[..., :2].reshape(8, 2)
-        dz = zmp.zmp_error(F.reshape(8), p.F0[k], pts)
-        r = reward_fn(dz[0], dz[1])
+        if self.cfg.reward.zmp == "sole":     # eq. (2) per sole, weighted by its share of F0
+            dzs, w = zmp.sole_zmp_errors(F, p.F0[k].reshape(2, 4), sp.l1, sp.l2, sp.l3)
+            dz = jnp.sum(w[:, None] * dzs, axis=0)
+            r = jnp.sum(w * jax.vmap(reward_fn)(dzs[:, 0], dzs[:, 1]))
+        else:
+            dz = zmp.zmp_error(F.reshape(8), p.F0[k], pts)
+            r = reward_fn(dz[0], dz[1])
         finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.isfinite(F))
         fell_now = ~finite | self._fallen(d)
         live = ~s.done & ~fell_now
@@ -419,7 +449,10 @@ class Episode:
         then meaningless).
         """
         k_reset, k_run = jax.random.split(key)
+        if self.cfg.model_error.per_rollout:
+            params = self.draw_model(params, jax.random.fold_in(k_reset, 1))
         s0 = self.reset(params, k_reset)
+        penalty = self.cfg.reward.fall_penalty
         K = 0 if theta is None else theta.shape[0]
         psi0 = jnp.zeros((K,), jnp.float32)
         keys = jax.random.split(k_run, self.horizon)
@@ -451,9 +484,11 @@ class Episode:
             was_live = ~s.done
             s, out = self.step(params, s, u, reward_fn)
             live = out["live"]
+            if penalty:         # every control step from the fall on counts as BAD
+                out = dict(out, r=jnp.where(live, out["r"], jnp.where(s.fell, -1.0, 0.0)))
             w = jnp.where(was_live, disc, 0.0)
             psi = psi + w * g
-            R = R + jnp.where(live, disc * out["r"], 0.0)
+            R = R + (disc * out["r"] if penalty else jnp.where(live, disc * out["r"], 0.0))
             st = accumulate(st, out, sigma)
             rec = out if record else None
             return (s, psi, R, st, disc * gamma, u), rec

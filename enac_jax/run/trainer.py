@@ -291,7 +291,8 @@ class Trainer:
                                                    mode="mean", gamma=hp.gamma)
                 psi, R, st, fell, _ = jax.vmap(fn)(thetas, keys)
                 finite = jnp.isfinite(R)
-            ok = finite & ~fell
+            # reward.fall_penalty: a fall is scored (the steps left are BAD) and learned from
+            ok = finite if self.cfg.reward.fall_penalty else finite & ~fell
             if probe:   # rollout 0 is the σ = 0 probe: reported, never learned from
                 probe_m = episode_metrics(jax.tree_util.tree_map(lambda x: x[:1], st), fell[:1],
                                           ~fell[:1])

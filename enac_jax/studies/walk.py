@@ -57,7 +57,9 @@ MAX_STEPS = 59               # gait.n_steps (<= 64) − window_step 3 − 2
 def window_config(cfg: Config, controller: str, steps: int, nominal: bool = False) -> Config:
     """The config of an N-step walk of ``controller`` (checked like a loaded config)."""
     R = dataclasses.replace
-    c = R(cfg, gait=R(cfg.gait, window_steps=steps, n_steps=cfg.gait.window_step + steps + 2))
+    c = R(cfg, gait=R(cfg.gait, window_steps=steps, n_steps=cfg.gait.window_step + steps + 2),
+          # each seed's own estimated model (seed_conditions), not one per rollout key
+          model_error=R(cfg.model_error, per_rollout=False))
     if controller in ("ctc", "stabilised"):
         c = R(c, controller=R(c.controller,
                               stabiliser="none" if controller == "ctc" else "dcm"))
@@ -91,7 +93,8 @@ def step_ends(ref) -> np.ndarray:
 def make_program(tr, mode: str, record: bool = False):
     """``f(θ, params batch, keys) -> per-episode sums``: the walk's rollouts (``mode`` 'ctc':
     u = 0, 'mean': the ACTOR at σ = 0) reduced to what the JSON reports, jitted; with
-    ``record`` also the per-sample sole forces ``F`` (H, 2, 4) and ``live`` (H,)."""
+    ``record`` also the per-sample sole forces ``F`` (H, 2, 4), ``live``, the reward ``r`` and
+    the ACTOR's input ``dzmp`` (H, 2), and the return ``R``."""
     from ..biped import zmp
     ep = tr.ep
     sp = ep.spec
@@ -99,7 +102,7 @@ def make_program(tr, mode: str, record: bool = False):
     reward_fn, _ = tr.reward_sigma(tr.hp)
 
     def one(theta, p, key):
-        _, _, st, fell, traj = ep.rollout(p, key, reward_fn, tr.apply, theta, mode=mode,
+        _, R, st, fell, traj = ep.rollout(p, key, reward_fn, tr.apply, theta, mode=mode,
                                           record=True)
         dz, w = zmp.sole_zmp_errors(traj["F"], p.F0.reshape(H, 2, 4), sp.l1, sp.l2, sp.l3)
         live = traj["live"].astype(jnp.float32)
@@ -109,7 +112,7 @@ def make_program(tr, mode: str, record: bool = False):
                    max_x=jnp.max(live * jnp.sqrt(e2[:, 0])),
                    max_y=jnp.max(live * jnp.sqrt(e2[:, 1])))
         if record:
-            out.update(F=traj["F"], live=traj["live"])
+            out.update(F=traj["F"], live=traj["live"], r=traj["r"], dzmp=traj["dzmp"], R=R)
         return out
     return jax.jit(jax.vmap(one, in_axes=(None, 0, 0)))
 

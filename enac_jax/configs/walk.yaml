@@ -1,0 +1,44 @@
+# Walking: the DCM-stabilised CTC (controller.stabiliser: dcm) plus a compensator trained on
+# walking episodes. Every rollout is a window of consecutive steps from its own random start
+# (±init.joint_dev, ±init.vel_dev) with its own estimated model (±10 % per link, drawn from its
+# key); the reward and the ACTOR's input are the paper's eq. (2) per sole; a fall makes every
+# step left BAD and is learned from. Evaluate with `enac-jax walk --run RUN --controller learned`
+# against `--controller stabilised` (held-out seeds).
+#
+# This is the short CPU form: 4-step windows, 32 rollouts per update, 20 updates. The full form
+# on one GPU: --set gait.window_steps=20 --set gait.n_steps=25 --set enac.batch_size=4096
+controller:
+  stabiliser: dcm
+gait:
+  window_steps: 4
+  n_steps: 9
+init:
+  mode: random
+model_error:
+  per_rollout: true
+reward:
+  zmp: sole
+  fall_penalty: true
+  # Fig. 4 breakpoints on the sole's own scale (sensing points 0.06 m ahead of and 0.05 m behind
+  # the sole centre, 0.03 m to each side): HUGE starts near the sole edge
+  x_small: 0.010
+  x_medium: 0.025
+  x_huge: 0.050
+  y_small: 0.005
+  y_medium: 0.012
+  y_huge: 0.025
+actor:
+  # the sets' ±1 at ±20 mm (x) and ±10 mm (y): the per-sole errors the stabilised CTC leaves
+  # (RMS ≈ 22 mm x, 10 mm y over 4-step walks)
+  input_scale_x: 50.0
+  input_scale_y: 100.0
+enac:
+  mode: batched
+  batch_size: 32
+  step: trust_region
+  eps_kl: 0.5
+  ridge: 1.0e-4
+  post_step_decay: 0.9
+train:
+  updates: 20
+  checkpoint_every: 5
