@@ -23,7 +23,7 @@ def test_shipped_configs_load():
 def test_configs_by_name_or_path(tmp_path, monkeypatch):
     """A name is a packaged config; a path is a file (relative: the working folder, else the
     package folder, so the pre-packaging spelling configs/quick.yaml still works)."""
-    assert config.config_names() == ["compare", "gpu", "paper", "quick"]
+    assert config.config_names() == ["compare", "gpu", "paper", "quick", "walk"]
     packaged = config.config_path("quick")
     assert packaged == config.resource_path("configs/quick.yaml") and packaged.is_file()
     monkeypatch.chdir(tmp_path)

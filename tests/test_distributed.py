@@ -429,7 +429,10 @@ def worker_train(out_path):
 # --------------------------------------------------------------------------- test side
 def _env(devices, **extra):
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
-    env.update(XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}", JAX_PLATFORMS="cpu",
+    # the suite's own XLA flags (tests/conftest.py) plus the fake device count
+    flags = " ".join(filter(None, [os.environ.get("XLA_FLAGS", ""),
+                                   f"--xla_force_host_platform_device_count={devices}"]))
+    env.update(XLA_FLAGS=flags, JAX_PLATFORMS="cpu",
                PYTHONPATH=str(ROOT) + os.pathsep + env.get("PYTHONPATH", ""), **extra)
     return env
 

@@ -23,7 +23,7 @@ import jax
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-CONFIGS = ["compare", "gpu", "paper", "quick"]
+CONFIGS = ["compare", "gpu", "paper", "quick", "walk"]
 # what the installed package finds: itself, its model and configs, no benchmarks/
 PROBE = ("import json, enac_jax, enac_jax.config as c; print(json.dumps(dict("
          "file=enac_jax.__file__, model=str(c.resolve_path(c.load('quick').model.path)), "

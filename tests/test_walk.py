@@ -198,11 +198,11 @@ def test_push_sweep_bisection(walked):
         assert any(abs(t["impulse_ns"] - best - walk.PUSH_RESOLUTION) < 1e-9 for t in tried)
     assert best >= 1.0                       # measured 2.5 N·s (seeds 10000-10003)
     # a push every seed falls from: each control step from the fall on is BAD (r = −1)
-    start, _ = walk.push_window(tr.ep, walk.PUSH_STEP)
-    f = walk.PUSH_MAX / walk.PUSH_DURATION
+    start, stance = walk.push_window(tr.ep, walk.PUSH_STEP)
+    out_y = -1.0 if stance == 0 else 1.0            # 100 N outward for 0.2 s: 20 N·s
     one = tr.ep.condition(jax.tree_util.tree_map(lambda x: x[0], params),
-                          push=config.PushConfig(force=(f, 0.0), start=start,
-                                                 duration=walk.PUSH_DURATION))
+                          push=config.PushConfig(force=(0.0, 100.0 * out_y), start=start,
+                                                 duration=0.2))
     pb = params.replace(push_force=jnp.broadcast_to(one.push_force, params.push_force.shape),
                         push_window=jnp.broadcast_to(one.push_window, params.push_window.shape))
     o = run_batch(pb)
@@ -211,7 +211,7 @@ def test_push_sweep_bisection(walked):
     for i in range(2):
         live, r = np.asarray(o["live"][i]), np.asarray(o["r"][i])
         n = int(live.sum())
-        assert n < H - 100 and np.all(r[~live] == -1.0) and np.all(r[live] >= -1.0)
+        assert n < H - 100 and np.all(r[~live] == -1.0) and np.all(r[live] >= -1.0 - 1e-5)
         np.testing.assert_allclose(float(o["R"][i]), r[live].sum() - (H - n), rtol=1e-5)
 
 

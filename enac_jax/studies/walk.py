@@ -26,7 +26,9 @@ middle of the single support of the window's third step: ``forward`` (+x), ``out
 the stance foot's outer side) and ``inward`` (toward the swing foot); ``lateral`` is the smaller
 of the two sideways results. The footsteps are the plan's (no step adjustment). The impulse
 is bisected on a grid of ``PUSH_RESOLUTION`` N·s up to ``PUSH_MAX`` N·s; ``push_survived_ns`` is
-the largest grid impulse that every seed walks the whole window through (the bisection assumes
+the largest grid impulse that every seed walks the whole window through, among the
+``push_seeds`` seeds that walk it unpushed (a seed that falls without a push says nothing about
+pushes; the unpushed result already counts it) (the bisection assumes
 that surviving a push means surviving every smaller one in the same direction).
 
 All episodes run as one batch (``jax.vmap`` over the seeds' EnvParams); one compiled program
@@ -184,9 +186,11 @@ DIRECTIONS = ("forward", "outward", "inward")
 
 
 def push_sweep(run_batch, ep, params, step: int = PUSH_STEP, progress: bool = False,
-               directions=DIRECTIONS) -> dict:
+               directions=DIRECTIONS, among=None) -> dict:
     """The largest impulse [N·s] on the grid that every seed survives, per direction
-    (``run_batch(params) -> {"fell": (S,), …}`` runs the batch of conditions ``params``)."""
+    (``run_batch(params) -> {"fell": (S,), …}`` runs the batch of conditions ``params``);
+    ``among``: (S,) bool, the seeds that count (default all; the walk passes those that walk the
+    window unpushed)."""
     start, stance = push_window(ep, step)
     out_y = -1.0 if stance == 0 else 1.0        # the stance foot's outer side
     dirs = {"forward": (1.0, 0.0), "outward": (0.0, out_y), "inward": (0.0, -out_y)}
@@ -208,6 +212,8 @@ def push_sweep(run_batch, ep, params, step: int = PUSH_STEP, progress: bool = Fa
                                 push_window=jnp.broadcast_to(one.push_window,
                                                              params.push_window.shape))
             fell = np.asarray(jax.device_get(run_batch(pb)["fell"]))
+            if among is not None:
+                fell = fell & np.asarray(among)
             tried.setdefault(name, []).append({"impulse_ns": imp, "fell": int(fell.sum())})
             if bar is not None:
                 bar.update(1)
@@ -265,11 +271,12 @@ def walk(cfg: Config, controller: str, steps: int, seeds, run=None, theta=None,
     out = {"controller": controller, "stabiliser": wcfg.controller.stabiliser, "steps": steps,
            "first_seed": int(seeds[0]), "nominal": nominal, **summary(rows)}
     if push:
-        if any(r["fell"] for r in rows):
-            out.update(push_survived_ns={"forward": 0.0, "lateral": 0.0},
-                       push_note="some seeds fall without a push")
+        walked = np.array([not r["fell"] for r in rows])
+        out["push_seeds"] = int(walked.sum())       # the seeds the sweep counts
+        if walked.any():
+            out.update(push_sweep(run_batch, ep, params, PUSH_STEP, progress, among=walked))
         else:
-            out.update(push_sweep(run_batch, ep, params, PUSH_STEP, progress))
+            out.update(push_survived_ns={"forward": 0.0, "lateral": 0.0})
     out.update(per_seed=rows, walk_s=round(t_walk, 2), seconds=round(time.time() - t0, 1),
                device=str(jax.devices()[0]))
     return out
