@@ -435,7 +435,7 @@ class Episode:
     # ------------------------------------------------------------------ rollout
     def rollout(self, params: EnvParams, key, reward_fn, actor_apply=None, theta=None,
                 sigma_fn=None, score_fn=None, mode: str = "stochastic", gamma=1.0,
-                record: bool = False, explore=None):
+                record: bool = False, explore=None, zero_action=None):
         """One episode of the condition ``params``. mode: 'stochastic' (SAM sampling, ψ and R),
         'mean' (σ = 0), 'ctc' (u = 0).
 
@@ -446,7 +446,8 @@ class Episode:
         Returns (psi, R, stats: EpisodeStats, fell, traj) where traj holds per-step records if
         ``record`` else None. Pure; vmap over ``key`` (and ``params``) for a batch. explore
         (stochastic mode): a scalar multiplying the exploration noise (0: the mean action; ψ is
-        then meaningless).
+        then meaningless). zero_action (mode 'mean'): a traced bool; where true the compensation
+        is zero, as in mode 'ctc' (one compiled program serves both).
         """
         k_reset, k_run = jax.random.split(key)
         if self.cfg.model_error.per_rollout:
@@ -472,6 +473,8 @@ class Episode:
                 x = s.dzmp
                 if mode == "mean":
                     u = jnp.where(decide, act(params, theta, x, s.k), u_prev)
+                    if zero_action is not None:
+                        u = jnp.where(zero_action, 0.0, u)
                     g = psi0
                 else:
                     sigma = sigma_fn(s.r)

@@ -16,6 +16,7 @@ import collections
 import dataclasses
 
 import jax
+import numpy as np
 import jax.numpy as jnp
 from flax import struct
 
@@ -156,8 +157,15 @@ class Trainer:
             self.update = distributed.on_mesh(jax.jit(self.make_update()), self.mesh)
             # array arguments replicated over the mesh before the call: a fresh state (single-device
             # arrays) and the outputs of an update (on the mesh) then hit the same compiled program
-            ev = distributed.on_mesh(jax.jit(self.make_evaluate(), static_argnames=("mode", "record", "n")),
-                                     self.mesh, static_argnames=("mode", "record", "n"))
+            # the mode ('mean' or 'ctc') a traced flag: one compiled program for both
+            jev = distributed.on_mesh(jax.jit(self.make_evaluate(), static_argnames=("record", "n")),
+                                      self.mesh, static_argnames=("record", "n"))
+
+            def ev(theta, key, mode="mean", record=False, n=1, params=None, hp=None):
+                return jev(theta, key, _ctc_flag(mode), record=record, n=n, params=params, hp=hp)
+
+            ev.lower = lambda theta, key, mode="mean", record=False, n=1, params=None, hp=None: \
+                jev.lower(theta, key, _ctc_flag(mode), record=record, n=n, params=params, hp=hp)
             if key is not None:
                 _PROGRAMS[key] = (self.ep, self.update, ev)
                 while len(_PROGRAMS) > _PROGRAMS_MAX:
@@ -243,6 +251,9 @@ class Trainer:
     # ------------------------------------------------------------------ rollouts
     def rollouts(self, theta, key, n, mode="stochastic", record=False, params=None,
                  explore=None, hp=None, mesh=None):
+        zero = None
+        if not isinstance(mode, str):      # a traced 'ctc' flag (make_evaluate): mean or u = 0
+            mode, zero = "mean", mode
         """n rollouts of θ in the condition ``params`` (default ``ep.params``) with the numbers
         ``hp`` (default ``self.hp``), sharded over ``mesh``'s batch axis (default
         ``self.mesh``); explore: (n,) noise scale per rollout (train.probe: 0 for rollout 0) or
@@ -256,7 +267,8 @@ class Trainer:
             reward_fn, sigma_fn = self.reward_sigma(hp)
             return self.ep.rollout(params, k, reward_fn, self.apply, theta, sigma_fn,
                                    policy.sample_with_score, mode=mode, gamma=hp.gamma,
-                                   record=record, **({} if x is None else {"explore": x}))
+                                   record=record, zero_action=zero,
+                                   **({} if x is None else {"explore": x}))
         # vmap over the keys, batch sharded over the mesh; θ, the condition and hp replicated
         if explore is None:
             return distributed.batch_map(lambda k, *r: fn(k, None, *r), mesh, keys,
@@ -320,12 +332,21 @@ class Trainer:
 
     def make_evaluate(self, mesh=None):
         """``evaluate(theta, key, mode, record, n, params, hp) -> (stats, fell, traj)``: n
-        rollouts of θ without learning (mode 'mean': σ = 0, 'ctc': no compensation), pure."""
+        rollouts of θ without learning (mode 'mean': σ = 0, 'ctc': no compensation, or a bool
+        array, true for 'ctc': then one program serves both, as ``Trainer.evaluate`` runs it),
+        pure."""
         def evaluate(theta, key, mode="mean", record=False, n=1, params=None, hp=None):
             psi, R, st, fell, traj = self.rollouts(theta, key, n, mode=mode, record=record,
                                                    params=params, hp=hp, mesh=mesh)
             return st, fell, traj
         return evaluate
+
+
+def _ctc_flag(mode) -> np.ndarray:
+    """The evaluation mode as the traced flag of ``Trainer.evaluate``'s one program."""
+    if mode not in ("mean", "ctc"):
+        raise ValueError(f"evaluate: mode must be 'mean' or 'ctc', got {mode!r}")
+    return np.asarray(mode == "ctc")
 
 
 def learner_config(cfg: Config, batch: int) -> dict:
