@@ -60,13 +60,16 @@ def _fake_episode_cls():
                             init_random=np.zeros((), bool))
 
         def rollout(self, params, key, reward_fn, actor_apply=None, theta=None, sigma_fn=None,
-                    score_fn=None, mode="stochastic", gamma=1.0, record=False, explore=None):
+                    score_fn=None, mode="stochastic", gamma=1.0, record=False, explore=None,
+                    zero_action=None):
             K = theta.shape[0]
             k1, k2, k3 = jax.random.split(key, 3)
             eps = jax.random.normal(k1, (K,), jnp.float32)
             x = 0.02 * jax.random.normal(k2, (2,), jnp.float32)
             x = x + 0.001 * jnp.sum(params.init_dev[0])     # the condition reaches the rollout
             u = actor_apply(theta, x)
+            if zero_action is not None:               # Trainer.evaluate's 'ctc' flag
+                u = jnp.where(zero_action, 0.0, u)
             # a vjp in θ through jnp.where, like Episode.rollout's ∇θ log π (with θ closed over
             # instead of passed to shard_map this raised "Context mesh ... should match")
             (g,) = jax.vjp(lambda th: 2.0 * jnp.tanh(th), theta)[1](eps)
@@ -387,10 +390,11 @@ def _train_episode_cls():
         ref = types.SimpleNamespace(dt=0.004)
 
         def rollout(self, params, key, reward_fn, actor_apply=None, theta=None, sigma_fn=None,
-                    score_fn=None, mode="stochastic", gamma=1.0, record=False, explore=None):
+                    score_fn=None, mode="stochastic", gamma=1.0, record=False, explore=None,
+                    zero_action=None):
             psi, R, st, fell, traj = super().rollout(params, key, reward_fn, actor_apply, theta,
                                                      sigma_fn, score_fn, mode, gamma, record,
-                                                     explore)
+                                                     explore, zero_action)
             if record:
                 H = self.horizon
                 u = actor_apply(theta, traj["dzmp"][0])
