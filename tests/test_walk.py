@@ -162,6 +162,13 @@ def test_stabilised_walk_and_per_sole_metric(walked):
         np.testing.assert_allclose(np.asarray(out["dzmp"][i]), (w[..., None] * dz).sum(axis=1),
                                    atol=2e-6)
         np.testing.assert_allclose(float(out["R"][i]), r_ref.sum(), rtol=1e-4)
+        # cop_rms: the combined CoP of both feet against F0's, from the same forces and points
+        P = np.asarray(out["sole_pts"][i], np.float64)[..., :2].reshape(-1, 8, 2)
+        Fm, F0m = F.reshape(-1, 8), F0.reshape(-1, 8).astype(np.float64)
+        c = (np.einsum("tn,tnk->tk", Fm, P) / Fm.sum(1, keepdims=True)
+             - np.einsum("tn,tnk->tk", F0m, P) / F0m.sum(1, keepdims=True))
+        np.testing.assert_allclose([r["cop_rms_x_mm"], r["cop_rms_y_mm"]],
+                                   np.sqrt((c ** 2).mean(axis=0)) * 1e3, rtol=2e-4)
     s = walk.summary(rows)
     assert s["episodes"] == 2 and s["fell"] == 0 and s["steps_completed_min"] == STEPS
     assert json.loads(json.dumps(s)) == s

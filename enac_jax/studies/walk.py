@@ -96,7 +96,8 @@ def make_program(tr, mode: str, record: bool = False):
     """``f(θ, params batch, keys) -> per-episode sums``: the walk's rollouts (``mode`` 'ctc':
     u = 0, 'mean': the ACTOR at σ = 0) reduced to what the JSON reports, jitted; with
     ``record`` also the per-sample sole forces ``F`` (H, 2, 4), ``live``, the reward ``r`` and
-    the ACTOR's input ``dzmp`` (H, 2), and the return ``R``."""
+    the ACTOR's input ``dzmp`` (H, 2), the sensing points ``sole_pts`` (H, 2, 4, 3) and the
+    return ``R``."""
     from ..biped import zmp
     ep = tr.ep
     sp = ep.spec
@@ -109,12 +110,17 @@ def make_program(tr, mode: str, record: bool = False):
         dz, w = zmp.sole_zmp_errors(traj["F"], p.F0.reshape(H, 2, 4), sp.l1, sp.l2, sp.l3)
         live = traj["live"].astype(jnp.float32)
         e2 = jnp.sum(w[..., None] * dz ** 2, axis=-2)            # (H, 2)
+        # the combined CoP of both feet against that of F0 (whatever reward.zmp the ACTOR sees)
+        cop = zmp.zmp_error(traj["F"].reshape(H, 8), p.F0,
+                            traj["sole_pts"][..., :2].reshape(H, 8, 2))
         out = dict(n=st.n, fell=fell, sx2=jnp.sum(live * e2[:, 0]),
-                   sy2=jnp.sum(live * e2[:, 1]), cx2=st.sx2, cy2=st.sy2,
+                   sy2=jnp.sum(live * e2[:, 1]), cx2=jnp.sum(live * cop[:, 0] ** 2),
+                   cy2=jnp.sum(live * cop[:, 1] ** 2),
                    max_x=jnp.max(live * jnp.sqrt(e2[:, 0])),
                    max_y=jnp.max(live * jnp.sqrt(e2[:, 1])))
         if record:
-            out.update(F=traj["F"], live=traj["live"], r=traj["r"], dzmp=traj["dzmp"], R=R)
+            out.update(F=traj["F"], live=traj["live"], r=traj["r"], dzmp=traj["dzmp"], R=R,
+                       sole_pts=traj["sole_pts"])
         return out
     return jax.jit(jax.vmap(one, in_axes=(None, 0, 0)))
 
