@@ -109,17 +109,6 @@ def test_write_video(tmp_path, ext):
     assert [p.name for p in tmp_path.iterdir()] == [out.name]      # no temporary file left
 
 
-def _bad(capsys, tmp_path, *args):
-    before = sorted(p.name for p in tmp_path.iterdir())
-    rc = cli.main(list(args))
-    err = capsys.readouterr().err
-    lines = [l for l in err.strip().splitlines() if not l.startswith("Failed to import")]
-    assert rc == 2, (args, err)
-    assert len(lines) == 1 and lines[0].startswith("enac-jax: error:"), (args, err)
-    assert sorted(p.name for p in tmp_path.iterdir()) == before, args
-    return lines[0]
-
-
 def _unwritable_folder(tmp_path):
     ro = tmp_path / "ro"
     ro.mkdir()
@@ -131,7 +120,7 @@ def _unwritable_folder(tmp_path):
     return ro
 
 
-def test_render_bad_input(capsys, tmp_path):
+def test_render_bad_input(cli_error, tmp_path):
     out = str(tmp_path / "x.mp4")
     not_run = tmp_path / "not_a_run"
     not_run.mkdir()
@@ -156,7 +145,7 @@ def test_render_bad_input(capsys, tmp_path):
         (("--out", out), "--run DIR or --config"),
     ]
     for args, needle in cases:
-        line = _bad(capsys, tmp_path, "render", *args)
+        line = cli_error("render", *args)
         assert needle in line, (args, line)
 
 
@@ -243,7 +232,7 @@ def test_report_self_contained(run_folder, tmp_path, capsys, ext):
     assert "the same table" not in text        # the .md of a JSON that is shown already
 
 
-def test_report_bad_input(capsys, tmp_path, run_folder):
+def test_report_bad_input(cli_error, tmp_path, run_folder):
     out = str(tmp_path / "r.html")
     cases = [
         (("--run", str(tmp_path / "missing"), "--out", out), "no such run folder"),
@@ -255,5 +244,5 @@ def test_report_bad_input(capsys, tmp_path, run_folder):
         (("--out", out), "--run"),
     ]
     for args, needle in cases:
-        line = _bad(capsys, tmp_path, "report", *args)
+        line = cli_error("report", *args)
         assert needle in line, (args, line)

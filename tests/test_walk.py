@@ -20,25 +20,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from enac_jax import cli, config
+from enac_jax import config
 from enac_jax.biped import zmp
 from enac_jax.studies import walk
 
 
 # --------------------------------------------------------------------------- bad input
-def _bad(capsys, tmp_path, monkeypatch, *args):
-    monkeypatch.chdir(tmp_path)
-    before = sorted(p.name for p in tmp_path.iterdir())
-    rc = cli.main(["walk", *args])
-    err = capsys.readouterr().err
-    lines = [l for l in err.strip().splitlines() if not l.startswith("Failed to import")]
-    assert rc == 2, (args, err)
-    assert len(lines) == 1 and lines[0].startswith("enac-jax: error:"), (args, err)
-    assert sorted(p.name for p in tmp_path.iterdir()) == before, args
-    return lines[0]
-
-
-def test_walk_bad_input(capsys, tmp_path, monkeypatch):
+def test_walk_bad_input(cli_error, tmp_path):
     not_run = tmp_path / "not_a_run"
     not_run.mkdir()
     cases = [
@@ -61,7 +49,7 @@ def test_walk_bad_input(capsys, tmp_path, monkeypatch):
         (("--set", "model.path=nowhere.xml"), "model.path"),
     ]
     for args, needle in cases:
-        line = _bad(capsys, tmp_path, monkeypatch, *args)
+        line = cli_error("walk", *args)
         assert needle in line, (args, line)
 
 
@@ -207,12 +195,8 @@ def test_push_sweep_bisection(walked):
     # a push every seed falls from: each control step from the fall on is BAD (r = −1)
     start, stance = walk.push_window(tr.ep, walk.PUSH_STEP)
     out_y = -1.0 if stance == 0 else 1.0            # 100 N outward for 0.2 s: 20 N·s
-    one = tr.ep.condition(jax.tree_util.tree_map(lambda x: x[0], params),
-                          push=config.PushConfig(force=(0.0, 100.0 * out_y), start=start,
-                                                 duration=0.2))
-    pb = params.replace(push_force=jnp.broadcast_to(one.push_force, params.push_force.shape),
-                        push_window=jnp.broadcast_to(one.push_window, params.push_window.shape))
-    o = run_batch(pb)
+    o = run_batch(walk.with_push(tr.ep, params, config.PushConfig(
+        force=(0.0, 100.0 * out_y), start=start, duration=0.2)))
     assert np.asarray(o["fell"]).all()
     H = tr.ep.horizon
     for i in range(2):

@@ -71,6 +71,13 @@ def estimated_inertia(m: mujoco.MjModel, mass_rel=0.0, com_rel=0.0, inertia_rel=
     (:func:`enac_jax.dynamics.inertial_errors`: fixed with ``seed=None``, else drawn per link in
     [−rel, +rel]); the world body is untouched."""
     dm, dc, di = inertial_errors(m.nbody, mass_rel, com_rel, inertia_rel, seed)
+    return perturbed_inertia(m, dm, dc, di, dtype)
+
+
+def perturbed_inertia(m: mujoco.MjModel, dm, dc, di, dtype=jnp.float32) -> EstimatedInertia:
+    """The inertial parameters of ``m`` with relative errors dm, dc, di (nbody,) on the link
+    masses, CoM offsets and inertias (numpy: computed in float64, then cast; or traced JAX
+    arrays)."""
     return EstimatedInertia(mass=jnp.asarray(m.body_mass * (1 + dm), dtype),
                             ipos=jnp.asarray(m.body_ipos * (1 + dc)[:, None], dtype),
                             inertia=jnp.asarray(m.body_inertia * (1 + di)[:, None], dtype))
@@ -249,6 +256,6 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
     return projected
 
 
-__all__ = ["EstimatedInertia", "estimated_inertia", "make_gains", "computed_torque",
+__all__ = ["EstimatedInertia", "estimated_inertia", "perturbed_inertia", "make_gains", "computed_torque",
            "estimated_rne", "position_error", "desired_acceleration", "contact_jacobian",
            "stance_torque", "clamp_cop"]

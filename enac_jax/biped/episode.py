@@ -224,10 +224,7 @@ class Episode:
             kp=jnp.asarray(self.gains.kp, f32), kv=jnp.asarray(self.gains.kv, f32),
             torque_limit=jnp.asarray(np.where(np.isfinite(sp.torque_limit), sp.torque_limit, 1e9)
                                      * cfg.controller.torque_limit_scale, f32),
-            hat=ctl.estimated_inertia(m, me.mass_rel, me.com_rel, me.inertia_rel,
-                                      seed=me.seed if me.random else None),
-            hat_random=jnp.asarray(me.per_rollout),
-            hat_scale=jnp.asarray([me.mass_rel, me.com_rel, me.inertia_rel], f32),
+            **self._model_error_arrays(me),
             init_dev=fixed_dev, init_random=jnp.asarray(cfg.init.mode == "random"),
             init_scale=jnp.asarray([cfg.init.joint_dev, cfg.init.vel_dev], f32),
             **self._push_arrays(cfg.push))
@@ -246,6 +243,15 @@ class Episode:
         return dict(push_force=jnp.asarray(xf, self._d0.xfrc_applied.dtype),
                     push_window=jnp.asarray(window))
 
+    def _model_error_arrays(self, me) -> dict:
+        """``hat``, ``hat_random``, ``hat_scale`` of a model_error config: the estimated model
+        it draws (from ``me.seed``), and, with ``me.per_rollout``, the errors each rollout draws
+        its own from."""
+        return dict(hat=ctl.estimated_inertia(self.mj_model, me.mass_rel, me.com_rel,
+                                              me.inertia_rel, seed=me.seed if me.random else None),
+                    hat_random=jnp.asarray(me.per_rollout),
+                    hat_scale=jnp.asarray([me.mass_rel, me.com_rel, me.inertia_rel], jnp.float32))
+
     def condition(self, params: EnvParams | None = None, *, deviation=None, model_error=None,
                   push=None) -> EnvParams:
         """``params`` (default: the config's) with another initial deviation (Δq, Δq̇), model
@@ -255,13 +261,7 @@ class Episode:
         if deviation is not None:
             p = p.at_deviation(deviation)
         if model_error is not None:
-            me = model_error
-            p = p.replace(hat=ctl.estimated_inertia(self.mj_model, me.mass_rel, me.com_rel,
-                                                    me.inertia_rel,
-                                                    seed=me.seed if me.random else None),
-                          hat_random=jnp.asarray(me.per_rollout),
-                          hat_scale=jnp.asarray([me.mass_rel, me.com_rel, me.inertia_rel],
-                                                jnp.float32))
+            p = p.replace(**self._model_error_arrays(model_error))
         if push is not None:
             p = p.replace(**self._push_arrays(push))
         return p
@@ -312,11 +312,7 @@ class Episode:
         untouched), else unchanged. Called by :meth:`rollout` with ``model_error.per_rollout``."""
         m = self.mj_model
         u = jax.random.uniform(key, (3, m.nbody), minval=-1, maxval=1).at[:, 0].set(0.0)
-        e = 1.0 + u * params.hat_scale[:, None]
-        f32 = jnp.float32
-        drawn = ctl.EstimatedInertia(mass=jnp.asarray(m.body_mass, f32) * e[0],
-                                     ipos=jnp.asarray(m.body_ipos, f32) * e[1][:, None],
-                                     inertia=jnp.asarray(m.body_inertia, f32) * e[2][:, None])
+        drawn = ctl.perturbed_inertia(m, *(u * params.hat_scale[:, None]))
         hat = jax.tree_util.tree_map(lambda a, b: jnp.where(params.hat_random, a, b), drawn,
                                      params.hat)
         return params.replace(hat=hat)

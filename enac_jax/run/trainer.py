@@ -16,8 +16,8 @@ import collections
 import dataclasses
 
 import jax
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from .. import distributed
@@ -251,13 +251,13 @@ class Trainer:
     # ------------------------------------------------------------------ rollouts
     def rollouts(self, theta, key, n, mode="stochastic", record=False, params=None,
                  explore=None, hp=None, mesh=None):
-        zero = None
-        if not isinstance(mode, str):      # a traced 'ctc' flag (make_evaluate): mean or u = 0
-            mode, zero = "mean", mode
         """n rollouts of θ in the condition ``params`` (default ``ep.params``) with the numbers
         ``hp`` (default ``self.hp``), sharded over ``mesh``'s batch axis (default
         ``self.mesh``); explore: (n,) noise scale per rollout (train.probe: 0 for rollout 0) or
         None."""
+        zero = None
+        if not isinstance(mode, str):      # a traced 'ctc' flag (make_evaluate): mean or u = 0
+            mode, zero = "mean", mode
         keys = jax.random.split(key, n)
         mesh = self.mesh if mesh is None else mesh
         hp = self.hp if hp is None else hp

@@ -59,6 +59,12 @@ def step_starts(ref) -> np.ndarray:
     return np.concatenate([[0], np.flatnonzero(np.diff(st) != 0) + 1])
 
 
+def step_ends(ref) -> np.ndarray:
+    """The control sample after the last of each step of a reference window; a rollout that
+    ran n control steps live has completed ``searchsorted(step_ends, n, "right")`` steps."""
+    return np.append(step_starts(ref)[1:], ref.horizon)
+
+
 def _episodes(tr, conditions, theta, mode):
     """Summary over the conditions (EnvParams of ``tr.ep``, one episode each, one or several
     steps) of θ at σ = 0 (mode 'mean') or of CTC alone ('ctc'), plus the steps of the window
@@ -73,7 +79,7 @@ def _episodes(tr, conditions, theta, mode):
     fell = np.concatenate(fells)
     out = summarize(st, fell, ep.horizon)
     # a step is completed when all its samples ran live (st.n counts the live control steps)
-    ends = np.append(step_starts(ep.ref)[1:], ep.horizon)
+    ends = step_ends(ep.ref)
     n_live = np.asarray(st.n)
     out["steps"] = int(len(ends))
     out["steps_completed"] = int(np.min(np.searchsorted(ends, n_live, side="right")))
@@ -245,4 +251,5 @@ def main(args) -> int:
     return 0
 
 
-__all__ = ["generalise", "condition_configs", "markdown", "Settings", "CONDITIONS"]
+__all__ = ["generalise", "step_starts", "step_ends", "condition_configs", "markdown", "Settings",
+           "CONDITIONS"]

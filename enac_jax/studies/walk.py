@@ -46,6 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..config import Config, ConfigError, PushConfig, from_dict, to_dict
+from .generalise import step_ends
 
 CONTROLLERS = ("ctc", "stabilised", "learned")
 DEFAULT_FIRST_SEED = 10_000
@@ -84,12 +85,6 @@ def seed_conditions(ep, cfg: Config, seeds) -> tuple:
     batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *ps)
     keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
     return batch, keys
-
-
-def step_ends(ref) -> np.ndarray:
-    """The control sample after the last of each step of the window."""
-    st = np.asarray(ref.stance) if ref.stance is not None else np.zeros(ref.horizon, int)
-    return np.append(np.flatnonzero(np.diff(st) != 0) + 1, ref.horizon)
 
 
 def make_program(tr, mode: str, record: bool = False):
@@ -188,6 +183,14 @@ def push_window(ep, step: int) -> tuple[float, int]:
     return max(0.0, mid * dt - PUSH_DURATION / 2), int(np.asarray(ep.params.stance)[a])
 
 
+def with_push(ep, params, push):
+    """The batch of conditions ``params`` with one push (a ``push`` config section) in all."""
+    one = ep.condition(jax.tree_util.tree_map(lambda x: x[0], params), push=push)
+    return params.replace(
+        push_force=jnp.broadcast_to(one.push_force, params.push_force.shape),
+        push_window=jnp.broadcast_to(one.push_window, params.push_window.shape))
+
+
 DIRECTIONS = ("forward", "outward", "inward")
 
 
@@ -212,12 +215,7 @@ def push_sweep(run_batch, ep, params, step: int = PUSH_STEP, progress: bool = Fa
             imp = float(levels[i])
             f = imp / PUSH_DURATION
             pc = PushConfig(force=(f * ux, f * uy), start=start, duration=PUSH_DURATION)
-            one = ep.condition(jax.tree_util.tree_map(lambda x: x[0], params), push=pc)
-            pb = params.replace(push_force=jnp.broadcast_to(one.push_force,
-                                                            params.push_force.shape),
-                                push_window=jnp.broadcast_to(one.push_window,
-                                                             params.push_window.shape))
-            fell = np.asarray(jax.device_get(run_batch(pb)["fell"]))
+            fell = np.asarray(jax.device_get(run_batch(with_push(ep, params, pc))["fell"]))
             if among is not None:
                 fell = fell & np.asarray(among)
             tried.setdefault(name, []).append({"impulse_ns": imp, "fell": int(fell.sum())})
@@ -323,5 +321,5 @@ def main(args) -> int:
 
 
 __all__ = ["walk", "window_config", "seed_conditions", "make_program", "summary", "push_sweep",
-           "episode_rows", "step_ends", "compile_program", "DIRECTIONS",
+           "episode_rows", "with_push", "compile_program", "DIRECTIONS",
            "CONTROLLERS", "DEFAULT_FIRST_SEED"]
