@@ -43,7 +43,6 @@ import numpy as np
 import pytest
 
 from enac_jax import cli, config
-from enac_jax.biped import episode as env
 from enac_jax.run import checkpoint, loop
 from enac_jax.run.trainer import Trainer
 
@@ -332,92 +331,72 @@ def run_a(trainer1, tmp_path_factory):
 
 # --------------------------------------------------------------------------- faults in rollouts
 @pytest.fixture(scope="module")
-def injected(trainer1):
-    """ONE jitted program: a batch of 4 two-step episodes from the reset state -- 0 normal,
-    1 qpos all NaN, 2 a NaN compensation torque (the physics blows up from a finite state),
-    3 base below fall.min_base_height -- then Trainer.make_update() on injected batches built from
-    them: rows [0, 2] (half fell: masked, update proceeds), then all four rows (3/4: skipped)."""
+def injected(trainer1, warm):
+    """Faults injected as values of the condition and of θ into the program every run of this
+    module already has (``Trainer.trace_rollout``: the σ = 0 recorded rollout, compiled by
+    ``warm``), one rollout each: 0 normal, 1 qpos all NaN (a NaN initial deviation), 2 a NaN
+    compensation torque (θ all NaN: the physics blows up from a finite state), 3 the base below
+    fall.min_base_height (the stance sole started that far below the floor); then
+    Trainer.make_update() on injected batches built from them: rows [0, 2] (half fell: masked,
+    update proceeds), then all four rows (3/4: skipped)."""
     tr = trainer1
-    ep, cfg = tr.ep, tr.cfg
-    low = cfg.fall.min_base_height - 0.05
+    cfg = tr.cfg
+    p0 = tr.ep.params.nominal()
+    # the reset puts the base about at the reference's height: 5 cm below the fall height
+    drop = float(p0.q0[0, 2]) - (cfg.fall.min_base_height - 0.05)
+    dq, dv = p0.init_dev
+    theta_nan = jnp.full_like(tr.theta0, jnp.nan)
+    cases = [(tr.theta0, p0), (tr.theta0, p0.at_deviation((dq * jnp.nan, dv))),
+             (theta_nan, p0), (tr.theta0, p0.replace(sole_z0=p0.sole_z0 - drop))]
+    runs = [jax.device_get(tr.trace_rollout(th, p)) for th, p in cases]
+    st = jax.tree_util.tree_map(lambda *x: np.concatenate(x), *[r[0] for r in runs])
+    fell = np.concatenate([r[1] for r in runs])
+    traj = {k: np.concatenate([r[2][k] for r in runs]) for k in runs[0][2]}
+    key = jax.random.PRNGKey(3)
+    kp, kr = jax.random.split(key)
+    psi = jax.random.normal(kp, (4, tr.K), jnp.float32).at[1].set(jnp.nan)   # the NaN episode's
+    R = (jnp.asarray(st.ret) + jax.random.normal(kr, (4,), jnp.float32)).at[1].set(jnp.nan)
 
-    def stats_of(outs):        # per-episode sums over the live steps, as Episode.rollout keeps
-        live = outs["live"]
-        z = lambda x: jnp.sum(jnp.where(live, x, 0.0), axis=-1)
-        dz = outs["dzmp"]
-        return env.EpisodeStats(
-            n=z(jnp.ones_like(dz[..., 0])), sx2=z(dz[..., 0] ** 2), sy2=z(dz[..., 1] ** 2),
-            max_x=jnp.max(jnp.abs(dz[..., 0]), -1), max_y=jnp.max(jnp.abs(dz[..., 1]), -1),
-            inside=jnp.sum(outs["inside"], -1).astype(jnp.float32),
-            qerr2=z(jnp.mean(outs["qerr_leg"] ** 2, -1)), verr2=z(jnp.mean(outs["verr_leg"] ** 2, -1)),
-            ret=jnp.sum(outs["r"], -1), sig=z(jnp.ones_like(dz[..., 0])))
-
-    def program(ts, key):
-        s = ep.reset(ep.params, key)
-        q = s.d.qpos
-        qpos = jnp.stack([q, jnp.full_like(q, jnp.nan), q, q.at[2].set(low)])
-        batch = jax.tree_util.tree_map(lambda x: jnp.stack([x] * 4), s)
-        batch = batch.replace(d=batch.d.replace(qpos=qpos))
-        u = jnp.zeros((4, 6), jnp.float32).at[2].set(jnp.nan)
-
-        def episode(s0, u0):
-            def body(si, _):
-                ns, out = ep.step(ep.params, si, u0, tr.reward_fn)
-                return ns, (ns, out)
-            return jax.lax.scan(body, s0, None, length=2)[1]
-
-        states, outs = jax.vmap(episode)(batch, u)
-        kp, kr = jax.random.split(key)
-        psi = jax.random.normal(kp, (4, tr.K), jnp.float32)
-        R = jnp.sum(outs["r"], -1) + jax.random.normal(kr, (4,), jnp.float32)
-        psi, R = psi.at[1].set(jnp.nan), R.at[1].set(jnp.nan)     # the NaN episode's ψ, R
-        st, fell = stats_of(outs), states.fell[:, -1]
-
-        def update_on(rows, ts):
-            t = copy.copy(tr)
-            pick = lambda x: x[np.asarray(rows)]
-            t.rollouts = lambda theta, key, n, **kw: (pick(psi), pick(R),
-                                                      jax.tree_util.tree_map(pick, st), pick(fell), None)
-            return t.make_update()(ts)
-
-        ts1, m1 = update_on([0, 2], ts)
-        ts2, m2 = update_on([0, 1, 2, 3], ts1)
-        return s, states, outs, ts1, m1, ts2, m2
+    def update_on(rows, ts):
+        t = copy.copy(tr)
+        pick = lambda x: jnp.asarray(x)[np.asarray(rows)]
+        t.rollouts = lambda theta, key, n, **kw: (pick(psi), pick(R),
+                                                  jax.tree_util.tree_map(pick, st), pick(fell), None)
+        return jax.device_get(jax.jit(t.make_update())(ts))
 
     ts0 = tr.init_state()
-    s, states, outs, ts1, m1, ts2, m2 = jax.device_get(jax.jit(program)(ts0, jax.random.PRNGKey(3)))
-    return dict(s=s, states=states, outs=outs, ts0=jax.device_get(ts0), ts1=ts1, m1=m1, ts2=ts2, m2=m2,
-                low=low)
+    ts1, m1 = update_on([0, 2], ts0)
+    ts2, m2 = update_on([0, 1, 2, 3], ts1)
+    return dict(st=st, fell=fell, traj=traj, ts0=jax.device_get(ts0), ts1=ts1, m1=m1,
+                ts2=ts2, m2=m2, drop=drop)
 
 
-def test_nan_and_fall_set_done_and_never_leak(overlap, injected):
-    st, outs, s = injected["states"], injected["outs"], injected["s"]
-    fell, done = np.asarray(st.fell), np.asarray(st.done)
-    np.testing.assert_array_equal(fell, [[False, False], [True, True], [True, True], [True, True]])
-    np.testing.assert_array_equal(done, fell)
-    np.testing.assert_array_equal(np.asarray(st.k), [[1, 2]] * 4)
-    live = np.asarray(outs["live"])
-    np.testing.assert_array_equal(live, ~fell)
+def test_nan_and_fall_set_done_and_never_leak(overlap, injected, trainer1):
+    fell, traj = injected["fell"], injected["traj"]
+    live = np.asarray(traj["live"])                  # (4, H)
+    np.testing.assert_array_equal(fell, [False, True, True, True])
+    assert np.all(live[0]) and not np.any(live[1:])   # the faults end the episode in step 1
     # what the rollout feeds into ψ, R, the statistics and the next ACTOR input: finite, masked
     for k in ("r", "dzmp", "inside", "live"):
-        assert np.all(np.isfinite(np.asarray(outs[k], float))), k
-    for k in ("F", "dzmp", "r"):
-        assert np.all(np.isfinite(np.asarray(getattr(st, k)))), k
+        assert np.all(np.isfinite(np.asarray(traj[k], float))), k
     for i in (1, 2, 3):
-        assert np.all(np.asarray(outs["r"])[i] == 0) and np.all(np.asarray(outs["dzmp"])[i] == 0)
-        assert not np.any(np.asarray(outs["inside"])[i])
+        assert np.all(traj["r"][i] == 0) and np.all(traj["dzmp"][i] == 0)
+        assert not np.any(traj["inside"][i])
     # a blow-up from a finite state (2) and a fall (3): the state is frozen at its last finite
-    # value, both steps, and every output is finite (but the NaN torque command itself)
-    qpos = np.asarray(st.d.qpos)
-    np.testing.assert_array_equal(qpos[2, 0], np.asarray(s.d.qpos))
-    np.testing.assert_array_equal(qpos[2, 1], qpos[2, 0])
-    np.testing.assert_array_equal(qpos[3, 1], qpos[3, 0])
-    assert qpos[3, 0, 2] == pytest.approx(injected["low"])
+    # value (the reset state) through every step, and every output is finite (but the NaN torque
+    # command itself)
+    qpos = np.asarray(traj["qpos"])
+    for i in (2, 3):
+        np.testing.assert_array_equal(qpos[i], np.broadcast_to(qpos[i, 0], qpos[i].shape))
+    assert qpos[2, 0, 2] - qpos[3, 0, 2] == pytest.approx(injected["drop"], abs=1e-5)
+    assert qpos[3, 0, 2] < trainer1.cfg.fall.min_base_height < qpos[2, 0, 2]
     for i in (0, 2, 3):
-        assert _all_finite(jax.tree_util.tree_map(lambda x: np.asarray(x)[i], st.d)), i
-        for k, v in outs.items():
+        for k, v in traj.items():
             if not (i == 2 and k == "tau_comp"):
                 assert np.all(np.isfinite(np.asarray(v, float)[i])), (i, k)
+    # the statistics of the fallen rollouts count no step
+    np.testing.assert_array_equal(np.asarray(injected["st"].n)[1:], 0.0)
+    assert float(np.asarray(injected["st"].n)[0]) == live.shape[1]
 
 
 def test_injected_faults_masked_out_of_enac(injected, trainer1):

@@ -225,13 +225,15 @@ class Trainer:
             raise errors[0]
         return time.time() - t0
 
-    def trace_rollout(self, theta):
+    def trace_rollout(self, theta, params=None):
         """(stats, fell, traj) of the σ = 0 recorded rollout of the nominal condition: the
-        traces_first/last of a run (the program :meth:`compile` prepares)."""
-        return self._trace_rollout(self._ev, theta)
+        traces_first/last of a run (the program :meth:`compile` prepares); ``params``: another
+        condition in the same program (default: the config's, from its fixed deviation)."""
+        return self._trace_rollout(self._ev, theta, params)
 
-    def _trace_rollout(self, fn, theta):
-        return fn(theta, jax.random.PRNGKey(0), params=self.ep.params.nominal(), hp=self.hp,
+    def _trace_rollout(self, fn, theta, params=None):
+        params = self.ep.params.nominal() if params is None else params
+        return fn(theta, jax.random.PRNGKey(0), params=params, hp=self.hp,
                   mode="mean", record=True, n=1)
 
     @staticmethod
