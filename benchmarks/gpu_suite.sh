@@ -24,6 +24,11 @@
 #   walk        (not in the default) enac-jax walk on --config $WALK_CONFIG (default quick, the
 #               CPU rows' config): ctc and stabilised, 20 steps, 32 seeds, --push-sweep; then the
 #               nominal 50-step walk of both -> walk_{ctc,stabilised}[_nominal50].json
+#   walktrain   (not in the default) enac-jax train --config walk with the overrides of
+#               $WALK_TRAIN (space-separated KEY=VALUE; default: 8-step windows, batch 2048,
+#               on-policy statistics, 30 updates) into DIR/walk_run, then enac-jax walk
+#               --controller learned and stabilised on the same held-out seeds (20 steps, 32
+#               seeds) -> walk_train.log, walk_learned.json, walk_stabilised_walkcfg.json
 #
 # Every step also leaves device.txt (GPU name, memory and clock from nvidia-smi, date, Python,
 # XLA_FLAGS, git commit). Environment: CONFIG (default gpu: a config name or a YAML path),
@@ -128,8 +133,22 @@ for s in "${STEPS[@]}"; do
           && show "$DIR/walk_${ctl}_nominal50.json" fell steps_completed_min zmp_rms_x_mm \
                zmp_rms_y_mm walk_s seconds
       done ;;
+    walktrain)
+      sets=(); for o in ${WALK_TRAIN:-gait.window_steps=8 gait.n_steps=13 enac.batch_size=2048 \
+        enac.post_step_decay=0 enac.eps_kl=2.0 train.updates=30 train.checkpoint_every=10}; do
+        sets+=(--set "$o"); done
+      step "walk training" "$DIR/walk_train.log" "$PY" -m enac_jax.cli train --config walk \
+        "${sets[@]}" --out "$DIR/walk_run" --overwrite --no-progress \
+        && tail -n 3 "$DIR/walk_train.log"
+      for ctl in learned stabilised; do
+        tag=$ctl; [ $ctl = stabilised ] && tag=stabilised_walkcfg
+        step "walk $ctl (walk run)" "$DIR/walk_$tag.log" sh -c "$PY -m enac_jax.cli walk \
+          --run $DIR/walk_run --controller $ctl --steps 20 --seeds 32 > $DIR/walk_$tag.json" \
+          && show "$DIR/walk_$tag.json" fell steps_completed_mean zmp_rms_x_mm zmp_rms_y_mm \
+               cop_rms_x cop_rms_y walk_s seconds
+      done ;;
     *)
-      echo "!! unknown step '$s' (throughput, profile, learning, solvers, walk)"; failed=1 ;;
+      echo "!! unknown step '$s' (throughput, profile, learning, solvers, walk, walktrain)"; failed=1 ;;
   esac
 done
 echo "== done ($(date -u +%T)): $DIR"

@@ -133,6 +133,17 @@ class StabiliserConfig:
     # to this fraction about its centre (controller.clamp_cop; contacts "stance" with closed_form
     # only; 0: off). 0.7 measured best of 0.5 / 0.7 / 0.9 (RESULTS §10)
     cop_limit: float = f(0.7, lo=0.0, hi=1.0)
+    # step adjustment (stabiliser.step_offset): in single support the swing sole's landing point
+    # moves to step_keep × the stance sole's offset + step_gain × the DCM error (ξ − ξ_ref),
+    # reached at touch-down and held through that foot's stance, within ±step_max_x
+    # forward/back and step_max_out outward of the plan, and at most step_max_in inward of the
+    # stance sole's offset [m]; the CoM / DCM reference follows the soles' offsets by their
+    # planned share of the load (step_gain 0: off, the plan's footsteps)
+    step_gain: float = f(0.0, lo=0.0, hi=10.0)
+    step_keep: float = f(0.5, lo=0.0, hi=1.0)
+    step_max_x: float = f(0.08, lo=0.0, hi=0.3)
+    step_max_out: float = f(0.06, lo=0.0, hi=0.3)
+    step_max_in: float = f(0.01, lo=0.0, hi=0.1)
 
 
 @dataclass(frozen=True)

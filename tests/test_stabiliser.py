@@ -133,7 +133,7 @@ def test_none_traces_no_stabiliser():
 
     other = R(cfg, controller=R(cfg.controller, dcm=R(cfg.controller.dcm, dcm_kp=9.0,
                                                        base_rot_wn=3.0, swing_level_wn=7.0, base_wn=4.0,
-                                                       cop_limit=0.5)))
+                                                       cop_limit=0.5, step_gain=1.0)))
     base = program(cfg)
     assert program(other) == base
     dcm = R(other, controller=R(other.controller, stabiliser="dcm"))
@@ -165,3 +165,81 @@ def test_clamp_cop():
     np.testing.assert_allclose(cop(np.asarray(out)), [0.0, 0.06], atol=1e-7)
     lift = wrench(0.5, (0.3, 0.3))
     np.testing.assert_array_equal(np.asarray(ctl.clamp_cop(lift, I, (lo, hi))), np.asarray(lift))
+
+
+def test_step_offset_reaches_its_bounded_target_at_touch_down():
+    """The swing sole's offset arrives at step_keep × the stance sole's offset + step_gain × the
+    DCM error (clipped: forward/back and outward of the plan, inward of the stance sole's own
+    offset) exactly when the time left runs out, whatever it started from; the stance sole's
+    offset is held, and nothing moves in double support."""
+    sc = config.StabiliserConfig(step_gain=2.0, step_keep=0.5, step_max_x=0.05, step_max_out=0.04,
+                                 step_max_in=0.01)
+    start = jnp.array([[0.01, -0.02], [0.004, 0.006]])
+    # (swing sole, DCM error, where it must land): 0.5 × the stance offset + 2 × the error
+    for swing, e, want in ((0, (0.01, -0.015), (0.022, -0.027)),   # right sole: outside is −y
+                           (0, (0.04, -0.03), (0.05, -0.04)),      # clipped forward, outward
+                           (0, (-0.01, 0.02), (-0.018, 0.016)),    # inward: stance's 6 mm + 1 cm
+                           (1, (0.0, 0.03), (0.005, 0.04)),        # left sole: outside is +y
+                           (1, (0.0, -0.03), (0.005, -0.03))):     # inward: −2 cm − 1 cm
+        off = start
+        for left in range(7, 0, -1):           # 7 control steps to touch-down
+            off = stab.step_offset(sc, off, jnp.asarray(e), swing, True, left)
+        np.testing.assert_allclose(np.asarray(off[swing]), want, atol=1e-7)
+        np.testing.assert_array_equal(np.asarray(off[1 - swing]), np.asarray(start[1 - swing]))
+        half = stab.step_offset(sc, start, jnp.asarray(e), swing, True, 2)   # halfway there
+        np.testing.assert_allclose(np.asarray(half[swing]),
+                                   (np.asarray(start[swing]) + np.asarray(want)) / 2, atol=1e-7)
+    ds = stab.step_offset(sc, start, jnp.array([0.03, 0.03]), 0, False, 0)
+    np.testing.assert_array_equal(np.asarray(ds), np.asarray(start))
+
+
+def test_leg_offset_moves_the_sole_against_mujoco():
+    """The leg joints' offsets of :func:`stab.leg_offset`, put into MuJoCo C's kinematics (float64),
+    move each sole by its offset in world x, y, its height and orientation kept, to first order:
+    the error is under 1.5 mm at 2.5 cm and shrinks with the square of the offset (halved: about a
+    quarter), the sole turns by less than 1 mrad; the base and the other joints stay; the velocity offsets are those whose sole
+    velocity J Δq̇ (MuJoCo's site Jacobian) is the offset rate, with no rotation."""
+    from mujoco import mjx
+    m = robot.load_model(config.resource_path("models/mexone/scene.xml"))
+    spec = robot.robot_spec(m)
+    d = mujoco.MjData(m)
+    d.qpos[:] = m.qpos0
+    d.qpos[2] = 0.45
+    for f, sign in ((0, 1.0), (1, -1.0)):             # bent knees, as in the gait
+        q = spec.joint_qpos[spec.leg_index[f]]
+        d.qpos[q[2]], d.qpos[q[3]], d.qpos[q[4]] = -0.4, 0.8, -0.4
+        d.qpos[q[1]] = 0.05 * sign
+    mujoco.mj_forward(m, d)
+    off = np.array([[0.02, -0.015], [-0.01, 0.02]])
+    rate = np.array([[0.1, 0.0], [0.0, -0.2]])
+    legs = np.concatenate([spec.joint_qpos[spec.leg_index[f]] for f in range(2)])
+
+    def moved(scale):
+        with jax.enable_x64(True):
+            dq, dv = stab.leg_offset(spec, mjx.put_model(m), mjx.put_data(m, d),
+                                     jnp.asarray(off * scale), jnp.asarray(rate))
+            dq, dv = np.asarray(dq), np.asarray(dv)
+        d2 = mujoco.MjData(m)
+        d2.qpos[:] = d.qpos
+        d2.qpos[legs] += dq.reshape(-1)
+        mujoco.mj_forward(m, d2)
+        keep = np.setdiff1d(np.arange(m.nq), legs)
+        np.testing.assert_array_equal(d2.qpos[keep], d.qpos[keep])
+        err, tilt = [], []
+        for f in range(2):
+            site = int(spec.sole_sites[f])
+            err.append(np.linalg.norm(d2.site_xpos[site] - d.site_xpos[site] - [*off[f] * scale, 0.0]))
+            R = d.site_xmat[site].reshape(3, 3).T @ d2.site_xmat[site].reshape(3, 3)
+            tilt.append(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+        return np.array(err), np.array(tilt), dv
+
+    err, tilt, dv = moved(1.0)
+    err2, tilt2, _ = moved(0.5)
+    assert np.all(err < 1.5e-3) and np.all(tilt < 1e-3) and np.all(tilt2 < 1e-3), (err, tilt)
+    assert np.all(err2 < 0.35 * err), (err, err2)
+    for f in range(2):
+        jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, jp, jr, int(spec.sole_sites[f]))
+        cols = spec.joint_dof[spec.leg_index[f]]
+        np.testing.assert_allclose(jp[:, cols] @ dv[f], [*rate[f], 0.0], atol=1e-9)
+        np.testing.assert_allclose(jr[:, cols] @ dv[f], 0.0, atol=1e-9)

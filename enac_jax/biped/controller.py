@@ -30,7 +30,6 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 from mujoco.mjx._src import math as mjx_math
 from mujoco.mjx._src import smooth
 from mujoco.mjx._src import support

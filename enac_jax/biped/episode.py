@@ -52,6 +52,7 @@ class EnvState:
     done: jax.Array       # episode over (fell or non-finite)
     fell: jax.Array
     dcm_int: jax.Array    # (2,) the stabiliser's DCM integral ∫(ξ − ξ_ref) dt (zero without one)
+    foot_off: jax.Array   # (2, 2) the soles' landing offsets of the step adjustment (world x, y)
 
 
 @struct.dataclass
@@ -93,7 +94,8 @@ class EnvParams:
 
     Reference tables over the window's H control samples: ``q0`` (H, nq), ``dq0``, ``ddq0``
     (H, nv), nominal sole forces ``F0`` (H, 8), planned contacts ``contact`` (H, 2), gait phase
-    ``phase`` (H,) (1 = double support), stance sole ``stance`` (H,) (0 right, 1 left), the
+    ``phase`` (H,) (1 = double support), stance sole ``stance`` (H,) (0 right, 1 left), control
+    samples to the end of the single support ``ss_left`` (H,) (0 in double support), the
     planned centre of mass ``com_ref`` and its velocity ``com_vel_ref`` (H, 3) (the stabiliser's);
     ``sole_z0``: the height the first stance sole starts at (plan minus the static penetration).
     Controller: ``kp``, ``kv`` (nv,), ``torque_limit`` (nu,). Model error: ``hat``, the estimated
@@ -111,6 +113,7 @@ class EnvParams:
     contact: jax.Array
     phase: jax.Array
     stance: jax.Array
+    ss_left: jax.Array
     com_ref: jax.Array
     com_vel_ref: jax.Array
     sole_z0: jax.Array
@@ -215,10 +218,15 @@ class Episode:
         fixed_dev = (jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.joint_dev, f32),
                      jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.vel_dev, f32))
         me = cfg.model_error
+        ss_left = np.zeros(r.horizon, np.int32)
+        ph = np.asarray(r.phase)
+        for k in range(r.horizon - 1, -1, -1):
+            ss_left[k] = 0 if ph[k] else (ss_left[k + 1] + 1 if k + 1 < r.horizon else 1)
         self.params = EnvParams(
             q0=jnp.asarray(r.q0, f32), dq0=jnp.asarray(r.dq0, f32), ddq0=jnp.asarray(r.ddq0, f32),
             F0=jnp.asarray(r.F0.reshape(r.horizon, 8), f32), contact=jnp.asarray(r.contact, f32),
             phase=jnp.asarray(r.phase, jnp.int32), stance=jnp.asarray(st_k, jnp.int32),
+            ss_left=jnp.asarray(ss_left),
             com_ref=jnp.asarray(com_ref, f32), com_vel_ref=jnp.asarray(com_vel_ref, f32),
             sole_z0=jnp.asarray(float(r.feet[0, self.stance, 2]) - cfg.init.sole_penetration, f32),
             kp=jnp.asarray(self.gains.kp, f32), kv=jnp.asarray(self.gains.kv, f32),
@@ -330,7 +338,8 @@ class Episode:
         z = jnp.zeros((), jnp.float32)
         return EnvState(d=d, k=jnp.zeros((), jnp.int32), F=params.F0[0].reshape(2, 4),
                         dzmp=jnp.zeros(2, jnp.float32), r=z, done=jnp.zeros((), bool),
-                        fell=jnp.zeros((), bool), dcm_int=jnp.zeros(2, jnp.float32))
+                        fell=jnp.zeros((), bool), dcm_int=jnp.zeros(2, jnp.float32),
+                        foot_off=jnp.zeros((2, 2), jnp.float32))
 
     # ------------------------------------------------------------------ step
     def _fallen(self, d):
@@ -365,13 +374,38 @@ class Episode:
             in_contact = loaded.astype(jnp.float32)
         gains = ctl.Gains(kp=p.kp, kv=p.kv)
         mx_hat = p.hat.apply(mx)
-        da, dcm_int, diag = None, s.dcm_int, {}
+        da, dcm_int, diag, foot_off = None, s.dcm_int, {}, s.foot_off
+        q0k, dq0k = p.q0[k], p.dq0[k]
         if cc.stabiliser == "dcm":
+            com = stab.estimated_com(mx_hat, d)
+            c_ref, cd_ref = p.com_ref[k], p.com_vel_ref[k]
+            if cc.dcm.step_gain > 0:
+                # step adjustment: the path (CoM / DCM reference) follows the soles' offsets by
+                # their planned share of the load; the swing sole's offset follows the DCM error
+                # from it; the legs' joint references follow each sole's offset from the path
+                dt, w = self.cfg.gait.control_dt, self._omega
+                share = lambda j: jnp.sum(p.F0[j].reshape(2, 4), axis=1) / jnp.maximum(
+                    jnp.sum(p.F0[j]), 1e-6)
+                shift = share(k) @ s.foot_off
+                shift_vel = (shift - share(jnp.maximum(k - 1, 0)) @ s.foot_off) / dt
+                z1 = jnp.zeros(1, c_ref.dtype)
+                c_ref = c_ref + jnp.concatenate([shift, z1])
+                cd_ref = cd_ref + jnp.concatenate([shift_vel, z1])
+                e_xi = (com[0][:2] + com[1][:2] / w) - (c_ref[:2] + cd_ref[:2] / w)
+                foot_off = stab.step_offset(cc.dcm, s.foot_off, e_xi, 1 - sk, p.phase[k] == 0,
+                                            p.ss_left[k])
+                dq_leg, dv_leg = stab.leg_offset(sp, mx, d, foot_off - shift,
+                                                 (foot_off - s.foot_off) / dt - shift_vel)
+                legs = jnp.asarray(sp.leg_index.reshape(-1))
+                q0k = q0k.at[jnp.asarray(sp.joint_qpos)[legs]].add(dq_leg.reshape(-1))
+                dq0k = dq0k.at[jnp.asarray(sp.joint_dof)[legs]].add(dv_leg.reshape(-1))
             da, dcm_int, diag = stab.stabiliser_acceleration(
                 cc.dcm, self._dcm_idx, self._omega, self.cfg.gait.control_dt, mx_hat, d,
-                p.q0[k], p.dq0[k], p.kp, p.kv, ctl.position_error(sp, d.qpos, p.q0[k]),
-                p.com_ref[k], p.com_vel_ref[k], s.dcm_int, 1 - sk, p.phase[k] == 0)
-        p1 = ctl.computed_torque(sp, gains, mx, mx_hat, d, p.q0[k], p.dq0[k], p.ddq0[k],
+                q0k, dq0k, p.kp, p.kv, ctl.position_error(sp, d.qpos, q0k),
+                c_ref, cd_ref, s.dcm_int, 1 - sk, p.phase[k] == 0, com=com)
+            if cc.dcm.step_gain > 0:
+                diag = dict(diag, foot_off=foot_off)
+        p1 = ctl.computed_torque(sp, gains, mx, mx_hat, d, q0k, dq0k, p.ddq0[k],
                                  in_contact, form=cc.form, contact_eps=cc.contact_eps,
                                  double_support=p.phase[k] == 1,
                                  stance=sk if cc.contacts == "stance" and cc.closed_form else None,
@@ -425,7 +459,8 @@ class Episode:
                       F=jnp.where(live, F, s.F), dzmp=jnp.where(live, dz, s.dzmp),
                       r=jnp.where(live, r, s.r), done=s.done | fell_now,
                       fell=s.fell | (fell_now & ~s.done),
-                      dcm_int=jnp.where(live, dcm_int, s.dcm_int))
+                      dcm_int=jnp.where(live, dcm_int, s.dcm_int),
+                      foot_off=jnp.where(live, foot_off, s.foot_off))
         return ns, out
 
     # ------------------------------------------------------------------ rollout

@@ -31,6 +31,19 @@ fourth, the stance-ankle CoP limit ``cop_limit``, acts on the torques:
   joints rotate only the foot, so the tilt error projected on an ankle axis is, to first order,
   the angle that joint must turn).
 
+* **step adjustment** (``step_gain``): where the CoP limit leaves the DCM law no room (a DCM
+  error beyond what the stance sole's CoP can pull back), the footstep moves: in single support
+  the swing sole's landing point is offset by ``step_gain`` (ξ − ξ_ref), bounded per axis, the
+  offset approached in the time left to touch-down and held through that foot's stance, so the
+  next stance sole lies under the DCM (capture-point stepping: Pratt et al. 2006; Englsberger,
+  Ott & Albu-Schäffer 2015, footstep adaptation from the DCM error). The CoM / DCM reference
+  moves with the soles (their offsets weighted by their planned share of the load), so that the
+  DCM law does not pull the CoM back to the old path within one step; the next footstep keeps
+  ``step_keep`` of the stance sole's offset, so the path returns to the plan over the steps. The
+  offsets act on the leg joints' references through the leg Jacobian (:func:`leg_offset`: each
+  sole's offset from the shifted path), to first order; the sole's orientation and height keep
+  the plan's.
+
 With ``stabiliser: none`` none of this is traced: the episode's program is the paper's CTC.
 """
 from __future__ import annotations
@@ -93,21 +106,60 @@ def dcm_correction(sc, omega, dt, c, cd, c_ref, cd_ref, integ):
     return ddc, integ, dz
 
 
+def step_offset(sc, off, e_xi, swing, single_support, left):
+    """The soles' landing offsets (2, 2) (world x, y from the plan's footsteps; FEET order)
+    after one control step: in single support the swing sole's offset moves toward
+    ``step_keep`` × the stance sole's offset + ``step_gain`` e_xi (clipped: ± ``step_max_x`` in
+    x, ``step_max_out`` outward of the plan, and no more than ``step_max_in`` inward of the
+    stance sole's own offset) by 1/``left`` of the way (``left``: control steps to touch-down,
+    ≥ 1), so that it arrives at touch-down; the stance sole's offset is held."""
+    stance_off = off[1 - swing]
+    target = sc.step_keep * stance_off + sc.step_gain * e_xi
+    right = swing == 0                                   # the right sole's outside is −y
+    lo = jnp.where(right, -sc.step_max_out, stance_off[1] - sc.step_max_in)
+    hi = jnp.where(right, stance_off[1] + sc.step_max_in, sc.step_max_out)
+    target = jnp.stack([jnp.clip(target[0], -sc.step_max_x, sc.step_max_x),
+                        jnp.clip(target[1], lo, hi)])
+    cur = off[swing]
+    new = cur + (target - cur) / jnp.maximum(left, 1).astype(off.dtype)
+    return jnp.where(single_support, off.at[swing].set(new), off)
+
+
+def leg_offset(spec, mx, d, off, off_vel):
+    """(Δq (2, 6), Δq̇ (2, 6)) of the two legs' joints (``spec.leg_index`` order) that move each
+    sole by its offset ``off`` (2, 2) (world x, y) at the rate ``off_vel``, sole orientation and
+    height kept, the base fixed: J⁻¹ [Δp; 0] with J the (6, 6) Jacobian of the sole site in the
+    leg's own joints (first order)."""
+    from mujoco.mjx._src import support
+    dq, dv = [], []
+    for f in range(2):
+        cols = jnp.asarray(spec.joint_dof[spec.leg_index[f]])
+        jp, jr = support.jac(mx, d, d.site_xpos[int(spec.sole_sites[f])], int(spec.foot_bodies[f]))
+        J = jnp.concatenate([jp[cols].T, jr[cols].T], axis=0)          # (6, 6)
+        z = jnp.zeros(4, off.dtype)
+        rhs = jnp.stack([jnp.concatenate([off[f], z]), jnp.concatenate([off_vel[f], z])], axis=1)
+        x = jnp.linalg.solve(J, rhs)
+        dq.append(x[:, 0])
+        dv.append(x[:, 1])
+    return jnp.stack(dq), jnp.stack(dv)
+
+
 def _rotation_pd(wn, e, w):
     return wn ** 2 * e - 2.0 * wn * w
 
 
 def stabiliser_acceleration(sc, idx: DcmIndices, omega, dt, mx_hat, d, q0, dq0, kp, kv, pos_err,
-                            c_ref, cd_ref, integ, swing, single_support):
+                            c_ref, cd_ref, integ, swing, single_support, com=None):
     """Δa (nv,) added to the CTC's a*, the new DCM integral and a dict of diagnostics (the
     estimated CoM ``com``, its velocity ``com_vel``, z_d − z_ref ``dcm_dz``); see the module
     docstring.
 
     pos_err: q0 ⊖ q (controller.position_error); kp, kv: the CTC's gains (nv,); swing: the swing
-    sole's index (traced or static); single_support: bool (the swing levelling acts only then).
+    sole's index (traced or static); single_support: bool (the swing levelling acts only then);
+    com: (c, ċ) of :func:`estimated_com` where the caller has them.
     """
     nv = d.qvel.shape[0]
-    c, cd = estimated_com(mx_hat, d)
+    c, cd = estimated_com(mx_hat, d) if com is None else com
     ddc, integ, dz = dcm_correction(sc, omega, dt, c[:2], cd[:2], c_ref[:2], cd_ref[:2], integ)
     da = jnp.zeros(nv, d.qvel.dtype)
     # the CoM task replaces the base-position PD in x, y
@@ -136,4 +188,4 @@ def stabiliser_acceleration(sc, idx: DcmIndices, omega, dt, mx_hat, d, q0, dq0, 
 
 
 __all__ = ["DcmIndices", "dcm_indices", "estimated_com", "dcm_correction",
-           "stabiliser_acceleration"]
+           "stabiliser_acceleration", "step_offset", "leg_offset"]
