@@ -138,10 +138,12 @@ class StabiliserConfig:
     # reached at touch-down and held through that foot's stance, within ±step_max_x
     # forward/back and step_max_out outward of the plan, and at most step_max_in inward of the
     # stance sole's offset [m]; the CoM / DCM reference follows the soles' offsets by their
-    # planned share of the load (step_gain 0: off, the plan's footsteps)
-    step_gain: float = f(0.0, lo=0.0, hi=10.0)
+    # planned share of the load (step_gain 0: off, the plan's footsteps). Sideways only by
+    # default: on the tuning seeds 0–31 (20 steps) gain 1 sideways walks 32 of 32 (without: 31),
+    # forward too (step_max_x 0.08) 31 with 1.7 mm more per-sole x error (RESULTS §10)
+    step_gain: float = f(1.0, lo=0.0, hi=10.0)
     step_keep: float = f(0.5, lo=0.0, hi=1.0)
-    step_max_x: float = f(0.08, lo=0.0, hi=0.3)
+    step_max_x: float = f(0.0, lo=0.0, hi=0.3)
     step_max_out: float = f(0.06, lo=0.0, hi=0.3)
     step_max_in: float = f(0.01, lo=0.0, hi=0.1)
 
