@@ -133,6 +133,12 @@ class StabiliserConfig:
     # to this fraction about its centre (controller.clamp_cop; contacts "stance" with closed_form
     # only; 0: off). 0.7 measured best of 0.5 / 0.7 / 0.9 (RESULTS §10)
     cop_limit: float = f(0.7, lo=0.0, hi=1.0)
+    # stance-foot yaw-moment limit: with the CoP limit, the stance hip yaw torque is that of the
+    # contact wrench with its vertical moment inside this fraction of the bound that friction
+    # gives a rectangular sole (controller.clamp_yaw: the contact wrench cone of Caron et al.
+    # 2015, μ of the sole geoms over the sensing points' rectangle), so the stance foot is not
+    # asked to twist harder than it can without spinning (0: off)
+    yaw_limit: float = f(0.0, lo=0.0, hi=1.0)
     # step adjustment (stabiliser.step_offset): in single support the swing sole's landing point
     # moves to step_keep × the stance sole's offset + step_gain × the DCM error (ξ − ξ_ref),
     # reached at touch-down and held through that foot's stance, within ±step_max_x
@@ -491,6 +497,9 @@ def _cross_checks(cfg: Config) -> None:
                                                                  and cc.closed_form):
         raise ConfigError("controller.dcm.cop_limit: needs controller.contacts stance and "
                           "controller.closed_form true (or cop_limit 0)")
+    if cc.stabiliser == "dcm" and cc.dcm.yaw_limit > 0 and cc.dcm.cop_limit <= 0:
+        raise ConfigError("controller.dcm.yaw_limit: acts with the CoP limit; needs "
+                          "controller.dcm.cop_limit > 0 (or yaw_limit 0)")
     ctrl = cfg.sim.timestep * cfg.sim.substeps
     if abs(cfg.gait.control_dt - ctrl) > 1e-9:
         raise ConfigError(

@@ -243,3 +243,64 @@ def test_leg_offset_moves_the_sole_against_mujoco():
         cols = spec.joint_dof[spec.leg_index[f]]
         np.testing.assert_allclose(jp[:, cols] @ dv[f], [*rate[f], 0.0], atol=1e-9)
         np.testing.assert_allclose(jr[:, cols] @ dv[f], 0.0, atol=1e-9)
+
+
+def test_clamp_yaw_bounds_are_those_of_four_corner_forces():
+    """The yaw bounds of :func:`ctl.clamp_yaw` (the closed form of Caron et al. 2015) equal the
+    largest and smallest vertical moment that four corner forces of the rectangle, each in its
+    friction pyramid (|f_x|, |f_y| ≤ μ f_z), give together with the wrench's forces and horizontal
+    moments: a linear program (scipy) for each of several random wrenches, the rectangle off the
+    sole site and the sole yawed; a moment inside is kept, the forces and horizontal moments too."""
+    from scipy.optimize import linprog
+    X, Y, mu = 0.055, 0.03, 0.8
+    centre = np.array([0.005, -0.002])
+    yaw = 0.4
+    R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    corners = np.array([[sx * X, sy * Y, 0.0] for sx in (1, -1) for sy in (1, -1)])
+    rng = np.random.default_rng(0)
+    checked = 0
+    for _ in range(40):
+        fz = rng.uniform(20, 80)
+        f = np.array([*rng.uniform(-0.3, 0.3, 2) * fz, fz])               # sole frame
+        cop = rng.uniform(-0.6, 0.6, 2) * [X, Y]
+        t_c = np.array([cop[1] * fz, -cop[0] * fz, 0.0])                  # about the centre
+        # the LP: 12 corner-force unknowns; Σ f_i = f, Σ c_i × f_i = (τx, τy); max / min τz
+        A_eq = np.zeros((5, 12))
+        tz_row = np.zeros(12)
+        for i, c in enumerate(corners):
+            A_eq[0:3, 3 * i:3 * i + 3] = np.eye(3)
+            cross = np.array([[0, -c[2], c[1]], [c[2], 0, -c[0]], [-c[1], c[0], 0]])
+            A_eq[3:5, 3 * i:3 * i + 3] = cross[0:2]
+            tz_row[3 * i:3 * i + 3] = cross[2]
+        b_eq = np.concatenate([f, t_c[:2]])
+        A_ub, b_ub = [], []
+        for i in range(4):
+            for a in (0, 1):
+                for s in (1, -1):
+                    row = np.zeros(12)
+                    row[3 * i + a], row[3 * i + 2] = s, -mu
+                    A_ub.append(row)
+                    b_ub.append(0.0)
+        bounds = [(None, None), (None, None), (0, None)] * 4
+        hi = linprog(-tz_row, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds)
+        lo = linprog(tz_row, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds)
+        if not (hi.success and lo.success):
+            continue                        # outside the cone whatever τz (the closed form: 0)
+        tmax, tmin = -hi.fun, lo.fun
+        # the wrench in the world, about the sole site (the rectangle's centre is off it)
+        cw = np.array([*centre, 0.0])
+        t_site = t_c + np.cross(cw, f)
+        for tz_in, want in ((tmax + 5.0, tmax), (tmin - 5.0, tmin), (0.5 * (tmin + tmax), None)):
+            t_in = t_site + [0, 0, tz_in]                 # τz about the centre: tz_in
+            lam = jnp.asarray(np.concatenate([R @ f, R @ t_in]))
+            out = np.asarray(ctl.clamp_yaw(lam, jnp.asarray(R), jnp.asarray(centre),
+                                           jnp.asarray([X, Y]), mu, 1.0), np.float64)
+            np.testing.assert_allclose(out[:3], R @ f, rtol=1e-5)
+            t_out = R.T @ out[3:] - np.cross(cw, f)         # back to the centre
+            np.testing.assert_allclose(t_out[:2], t_c[:2], rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(t_out[2], tz_in if want is None else want, atol=2e-4)
+        checked += 1
+    assert checked >= 20
+    lift = jnp.asarray([0.1, 0.2, 0.5, 0.0, 0.0, 3.0])
+    np.testing.assert_array_equal(np.asarray(ctl.clamp_yaw(lift, jnp.eye(3), jnp.zeros(2),
+                                                           jnp.asarray([X, Y]), mu, 1.0)), lift)

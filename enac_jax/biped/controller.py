@@ -180,7 +180,32 @@ def clamp_cop(lam, R, box):
     return jnp.where(fz > 1.0, jnp.concatenate([f, t_new]), lam)
 
 
-def stance_torque(spec: RobotSpec, mx, d, b, stance: int, cop_box=None):
+def clamp_yaw(lam, R, centre, half, mu, frac):
+    """The sole wrench ``lam`` (force, torque about the sole site; world) with its vertical
+    moment clamped into ``frac`` of the yaw bounds of the contact wrench cone of a rectangular
+    sole (Caron, Pham & Nakamura 2015, "Stability of surface contacts for humanoid robots:
+    closed-form formulae of the contact wrench cone"): in the sole frame, about the rectangle's
+    centre, with half-sizes X, Y and friction μ,
+
+        τ_min = −μ(X+Y) f_z + |Y f_x − μ τ_x| + |X f_y − μ τ_y|
+        τ_max = +μ(X+Y) f_z − |Y f_x + μ τ_x| − |X f_y + μ τ_y|
+
+    (0 where τ_min > τ_max). ``centre`` (2,) and ``half`` (2,): the rectangle in the sole frame
+    ``R`` (3×3, world from sole). The forces and the horizontal moments are kept; a wrench that
+    does not push (f_z ≤ 1 N) is left as it is."""
+    f, t = R.T @ lam[:3], R.T @ lam[3:]
+    c = jnp.concatenate([centre, jnp.zeros((1,), lam.dtype)])
+    tc = t - jnp.cross(c, f)                       # the moment about the rectangle's centre
+    X, Y = half[0], half[1]
+    fx, fy, fz = f[0], f[1], f[2]
+    tmax = mu * (X + Y) * fz - jnp.abs(Y * fx + mu * tc[0]) - jnp.abs(X * fy + mu * tc[1])
+    tmin = -mu * (X + Y) * fz + jnp.abs(Y * fx - mu * tc[0]) + jnp.abs(X * fy - mu * tc[1])
+    tz = jnp.where(tmax >= tmin, jnp.clip(tc[2], frac * tmin, frac * tmax), 0.0)
+    t_new = R @ (tc.at[2].set(tz) + jnp.cross(c, f))
+    return jnp.where(fz > 1.0, jnp.concatenate([lam[:3], t_new]), lam)
+
+
+def stance_torque(spec: RobotSpec, mx, d, b, stance: int, cop_box=None, yaw=None):
     """The projected form for one rigid stance sole, in closed form (no projector, no 36×36 solve).
 
     With one sole's 6-row Jacobian Jc = [Jb Jj] (Jb: the 6 base columns, always invertible for a
@@ -190,7 +215,9 @@ def stance_torque(spec: RobotSpec, mx, d, b, stance: int, cop_box=None):
 
     cop_box: (lo, hi) of the sole's support polygon in the sole frame (:func:`clamp_cop`): the
     stance ankle's pitch and roll torques are those of the wrench with its CoP inside it, the
-    other joints' those of λ (None: λ as solved for all).
+    other joints' those of λ (None: λ as solved for all). yaw: (centre, half, μ, fraction) of
+    :func:`clamp_yaw` (with cop_box): the stance hip yaw torque is that of the wrench with its
+    vertical moment (too) inside the friction bound (None: as solved).
     """
     body = int(spec.foot_bodies[stance])
     jp_, jr = support.jac(mx, d, d.site_xpos[int(spec.sole_sites[stance])], body)
@@ -204,12 +231,17 @@ def stance_torque(spec: RobotSpec, mx, d, b, stance: int, cop_box=None):
         lam_c = clamp_cop(lam, d.site_xmat[int(spec.sole_sites[stance])], cop_box)
         ankle = jnp.asarray(spec.leg_index[stance, 4:6])
         tau = tau.at[ankle].set((b[dof] - Jc[:, dof].T @ lam_c)[ankle])
+        if yaw is not None:
+            lam_y = clamp_yaw(lam_c, d.site_xmat[int(spec.sole_sites[stance])], *yaw)
+            hip = jnp.asarray(spec.leg_index[stance, :1])
+            tau = tau.at[hip].set((b[dof] - Jc[:, dof].T @ lam_y)[hip])
     return tau
 
 
 def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0, in_contact,
                     form: str = "projected", ridge: float = 1e-6, contact_eps: float = 1e-9,
-                    double_support=False, stance: int | None = None, da=None, cop_box=None):
+                    double_support=False, stance: int | None = None, da=None, cop_box=None,
+                    yaw=None):
     """P1 (nu,) in actuator order, before the torque limits. ``d``: fresh kinematics.
 
     stance: a static sole index when exactly that sole is the rigid contact of the projected
@@ -220,7 +252,7 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
 
     da: an acceleration correction (nv,) added to a* (the balance feedback of
     :mod:`enac_jax.biped.stabiliser`); None: a* alone. cop_box: the closed-form stance rows'
-    CoP limit (:func:`stance_torque`).
+    CoP limit, yaw its yaw-moment limit (:func:`stance_torque`).
     """
     a = desired_acceleration(spec, gains, d.qpos, d.qvel, q0, dq0, ddq0)
     if da is not None:
@@ -234,10 +266,10 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
         raise ValueError(f"controller.form: {form!r} is not one of projected, paper, hybrid")
     if stance is not None:
         if isinstance(stance, (int, np.integer)):
-            projected = stance_torque(spec, mx, d, b, int(stance), cop_box)
+            projected = stance_torque(spec, mx, d, b, int(stance), cop_box, yaw)
         else:
-            projected = jnp.where(stance == 0, stance_torque(spec, mx, d, b, 0, cop_box),
-                                  stance_torque(spec, mx, d, b, 1, cop_box))
+            projected = jnp.where(stance == 0, stance_torque(spec, mx, d, b, 0, cop_box, yaw),
+                                  stance_torque(spec, mx, d, b, 1, cop_box, yaw))
         return jnp.where(double_support, paper, projected) if form == "hybrid" else projected
     # in_contact: a weight in [0, 1] per sole; rows are scaled by it and the projector is
     # regularised, P = I − Jcᵀ(JcJcᵀ + εI)⁻¹Jc, so a sole fades in continuously (ε = 1e-9: exact)
@@ -257,4 +289,4 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
 
 __all__ = ["EstimatedInertia", "estimated_inertia", "perturbed_inertia", "make_gains", "computed_torque",
            "estimated_rne", "position_error", "desired_acceleration", "contact_jacobian",
-           "stance_torque", "clamp_cop"]
+           "stance_torque", "clamp_cop", "clamp_yaw"]

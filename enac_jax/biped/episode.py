@@ -196,7 +196,7 @@ class Episode:
         st_k = np.full(r.horizon, self.stance) if st_k is None else np.asarray(st_k)
         self.dynamic_stance = bool(np.any(st_k != self.stance))
         self._weight = float(self.spec.mass * 9.81)
-        self._cop_box = None
+        self._cop_box = self._yaw = None
         if cfg.controller.stabiliser == "dcm":
             self._dcm_idx = stab.dcm_indices(m, self.spec)
             self._omega = float(np.sqrt(stab.G / cfg.gait.com_height))
@@ -207,6 +207,12 @@ class Episode:
                 mid, half = (lo + hi) / 2, (hi - lo) / 2 * lim
                 self._cop_box = (jnp.asarray(mid - half, jnp.float32),
                                  jnp.asarray(mid + half, jnp.float32))
+                if cfg.controller.dcm.yaw_limit > 0:
+                    geoms = np.asarray(self.spec.sole_geoms).reshape(-1)
+                    self._yaw = (jnp.asarray(mid, jnp.float32),
+                                 jnp.asarray((hi - lo) / 2, jnp.float32),
+                                 float(np.max(m.geom_friction[geoms, 0])),
+                                 float(cfg.controller.dcm.yaw_limit))
         com_ref = np.asarray(r.com, np.float64)
         com_vel_ref = getattr(r, "com_vel", None)
         if com_vel_ref is None:
@@ -409,7 +415,7 @@ class Episode:
                                  in_contact, form=cc.form, contact_eps=cc.contact_eps,
                                  double_support=p.phase[k] == 1,
                                  stance=sk if cc.contacts == "stance" and cc.closed_form else None,
-                                 da=da, cop_box=self._cop_box)
+                                 da=da, cop_box=self._cop_box, yaw=self._yaw)
         tau = p1.at[jnp.asarray(sp.comp_index)].add(u)
         tau = jnp.clip(tau, -p.torque_limit, p.torque_limit)
         on = (s.k >= p.push_window[0]) & (s.k < p.push_window[1])
