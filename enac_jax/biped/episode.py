@@ -38,7 +38,7 @@ from .. import distributed
 from . import stabiliser as stab
 from . import zmp
 from ..config import Config, ConfigError, resolve_path
-from .gait import build_reference
+from .gait import build_reference, single_support_left
 from .robot import robot_spec, load_model
 
 
@@ -224,15 +224,13 @@ class Episode:
         fixed_dev = (jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.joint_dev, f32),
                      jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.vel_dev, f32))
         me = cfg.model_error
-        ss_left = np.zeros(r.horizon, np.int32)
-        ph = np.asarray(r.phase)
-        for k in range(r.horizon - 1, -1, -1):
-            ss_left[k] = 0 if ph[k] else (ss_left[k + 1] + 1 if k + 1 < r.horizon else 1)
+        ss_left = r.ss_left if getattr(r, "ss_left", None) is not None else \
+            single_support_left(r.phase)
         self.params = EnvParams(
             q0=jnp.asarray(r.q0, f32), dq0=jnp.asarray(r.dq0, f32), ddq0=jnp.asarray(r.ddq0, f32),
             F0=jnp.asarray(r.F0.reshape(r.horizon, 8), f32), contact=jnp.asarray(r.contact, f32),
             phase=jnp.asarray(r.phase, jnp.int32), stance=jnp.asarray(st_k, jnp.int32),
-            ss_left=jnp.asarray(ss_left),
+            ss_left=jnp.asarray(ss_left, jnp.int32),
             com_ref=jnp.asarray(com_ref, f32), com_vel_ref=jnp.asarray(com_vel_ref, f32),
             sole_z0=jnp.asarray(float(r.feet[0, self.stance, 2]) - cfg.init.sole_penetration, f32),
             kp=jnp.asarray(self.gains.kp, f32), kv=jnp.asarray(self.gains.kv, f32),

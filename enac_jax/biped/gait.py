@@ -81,6 +81,9 @@ class Reference:
     # the next step's lift-off). Constant over a one-step window (= info["stance"]).
     stance: np.ndarray | None = None
     com_vel: np.ndarray | None = None   # (T, 3) planned CoM velocity (None: differences of com)
+    # (T,) int: control samples to the end of the sample's single support in the plan (0 in
+    # double support; the stabiliser's step adjustment; None: from ``phase``)
+    ss_left: np.ndarray | None = None
     info: dict = field(default_factory=dict)
 
     @property
@@ -461,11 +464,21 @@ def build_reference(m: mujoco.MjModel, spec: RobotSpec, cfg_gait) -> Reference:
         dt=plan.dt, t=plan.t[idx] - plan.t[i0], q0=q0, dq0=dq0, ddq0=ddq0, F0=F0,
         phase=plan.phase[idx], contact=plan.contact[idx], zmp_plan=plan.zmp[idx], zmp_mb=zmp_mb,
         com=plan.com[idx], com_vel=plan.com_vel[idx], feet=plan.feet[idx], sole_points=pts,
-        vertical_force=fz,
+        vertical_force=fz, ss_left=single_support_left(plan.phase)[idx],
         stance=stance_of_step(np.clip(plan.step[idx], g.window_step, g.window_step + W - 1)),
         info={"step_period": T, "ssp": (1 - g.dsp_fraction) * T, "dsp": g.dsp_fraction * T,
               "window_start": float(plan.t[i0]), "stance": "right" if g.window_step % 2 == 1 else "left",
               "window_steps": W})
+
+
+def single_support_left(phase) -> np.ndarray:
+    """Per sample of a phase table (0 SSP, 1 DSP): the samples to the end of its SSP, itself
+    included (0 in DSP; an SSP that runs to the table's end counts to that end)."""
+    ph = np.asarray(phase)
+    left = np.zeros(len(ph), np.int32)
+    for k in range(len(ph) - 1, -1, -1):
+        left[k] = 0 if ph[k] else (left[k + 1] if k + 1 < len(ph) else 0) + 1
+    return left
 
 
 def stance_of_step(step) -> np.ndarray:
