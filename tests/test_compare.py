@@ -1,5 +1,5 @@
 """The RBF policy in the training harness (actor.kind), the trunk push of the episode, the compare table (rollouts-to-target, ENAC/REINFORCE ratio) and the generalisation
-conditions.  One MJX compile in this file (the push test's control step)."""
+conditions.  No MJX compile in this file (the push's effect on the motion: test_walk)."""
 import dataclasses
 import json
 import math
@@ -63,7 +63,9 @@ def test_actor_kind_invalid_is_a_one_line_config_error():
 
 
 # --------------------------------------------------------------------------- push
-def test_push_acts_on_the_trunk_in_its_window_and_changes_the_motion():
+def test_push_is_a_value_of_the_condition():
+    """The push config becomes the condition's arrays (a world force on the base body, a window
+    of control steps); the motion it causes is tested on the walk's program (test_walk)."""
     ep0 = Episode(_cfg())
     assert not np.any(np.asarray(ep0.params.push_force))       # default: no push
     assert int(ep0.params.push_window[0]) == int(ep0.params.push_window[1])
@@ -78,33 +80,6 @@ def test_push_acts_on_the_trunk_in_its_window_and_changes_the_motion():
     pushed = ep0.condition(push=cfg.push)
     np.testing.assert_array_equal(np.asarray(pushed.push_force), np.asarray(xf))
     np.testing.assert_array_equal(np.asarray(pushed.push_window), [k0, k1])
-    reward = lambda dx, dy: -(dx ** 2 + dy ** 2)
-    params = ep.params.nominal()
-
-    @jax.jit
-    def step(force, s):          # Episode.step with the push force as a value
-        return ep.step(params.replace(push_force=force), s, jnp.zeros(6, jnp.float32), reward)
-
-    s0 = jax.jit(ep.reset)(params, jax.random.PRNGKey(0))    # (eager: 30 s on CPU)
-
-    def run(force):
-        s, vx, applied = s0, [], []
-        for _ in range(12):
-            s, _ = step(force, s)
-            vx.append(float(s.d.qvel[0]))
-            applied.append(np.asarray(s.d.xfrc_applied))
-        return np.array(vx), np.array(applied)
-
-    v_push, f_push = run(xf)
-    v_none, f_none = run(jnp.zeros_like(xf))
-    on = np.array([k0 <= k < k1 for k in range(12)])
-    np.testing.assert_array_equal(f_push[on], np.broadcast_to(np.asarray(xf), f_push[on].shape))
-    assert not np.any(f_push[~on]) and not np.any(f_none)
-    np.testing.assert_array_equal(v_push[:k0], v_none[:k0])       # nothing before the window
-    # 40 N for 12 ms on an 8.36 kg robot: ≈ 0.06 m/s more forward velocity of the CoM; the base
-    # (the pushed body) gains at least a good part of it
-    gain = v_push[k1 - 1] - v_none[k1 - 1]
-    assert 0.02 < gain < 0.5, gain
 
 
 # --------------------------------------------------------------------------- compare table

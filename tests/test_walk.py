@@ -206,6 +206,28 @@ def test_push_sweep_bisection(walked):
         np.testing.assert_allclose(float(o["R"][i]), r[live].sum() - (H - n), rtol=1e-5)
 
 
+def test_push_acts_on_the_trunk_in_its_window(walked):
+    """A forward push (1 N·s over 0.1 s, the sweep's window) leaves every state before its window
+    bit for bit as unpushed, changes the first step of the window, and by the window's end has
+    given the pushed body (the base) a forward velocity of the order of impulse / mass."""
+    cfg, tr, params, keys, run_batch, out = walked
+    ep = tr.ep
+    start, _ = walk.push_window(ep, walk.PUSH_STEP)
+    pushed_params = walk.with_push(ep, params, config.PushConfig(
+        force=(1.0 / walk.PUSH_DURATION, 0.0), start=start, duration=walk.PUSH_DURATION))
+    k0, k1 = (int(k) for k in np.asarray(pushed_params.push_window[0]))
+    assert k1 - k0 == round(walk.PUSH_DURATION / cfg.gait.control_dt)
+    pushed = run_batch(pushed_params)
+    q0, q1 = np.asarray(out["qpos"], np.float64), np.asarray(pushed["qpos"], np.float64)
+    np.testing.assert_array_equal(q1[:, :k0], q0[:, :k0])
+    assert np.all(np.any(q1[:, k0] != q0[:, k0], axis=-1))
+    dt = cfg.gait.control_dt
+    vx = lambda q: (q[:, k1 - 1, 0] - q[:, k1 - 2, 0]) / dt
+    gain = vx(q1) - vx(q0)
+    dv_com = 1.0 / ep.spec.mass
+    assert np.all(gain > 0.25 * dv_com) and np.all(gain < 8.0 * dv_com), (gain, dv_com)
+
+
 def test_draw_model_per_rollout():
     from enac_jax.biped.episode import Episode
     cfg = config.load("walk", ["gait.window_steps=1", "gait.n_steps=6"])
