@@ -224,8 +224,7 @@ class Episode:
         fixed_dev = (jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.joint_dev, f32),
                      jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.vel_dev, f32))
         me = cfg.model_error
-        ss_left = r.ss_left if getattr(r, "ss_left", None) is not None else \
-            single_support_left(r.phase)
+        ss_left = r.ss_left if r.ss_left is not None else single_support_left(r.phase)
         self.params = EnvParams(
             q0=jnp.asarray(r.q0, f32), dq0=jnp.asarray(r.dq0, f32), ddq0=jnp.asarray(r.ddq0, f32),
             F0=jnp.asarray(r.F0.reshape(r.horizon, 8), f32), contact=jnp.asarray(r.contact, f32),
@@ -387,15 +386,14 @@ class Episode:
                 # step adjustment: the path (CoM / DCM reference) follows the soles' offsets by
                 # their planned share of the load; the swing sole's offset follows the DCM error
                 # from it; the legs' joint references follow each sole's offset from the path
-                dt, w = self.cfg.gait.control_dt, self._omega
-                share = lambda j: jnp.sum(p.F0[j].reshape(2, 4), axis=1) / jnp.maximum(
-                    jnp.sum(p.F0[j]), 1e-6)
+                dt = self.cfg.gait.control_dt
+                share = lambda j: zmp.load_shares(p.F0[j].reshape(2, 4))
                 shift = share(k) @ s.foot_off
                 shift_vel = (shift - share(jnp.maximum(k - 1, 0)) @ s.foot_off) / dt
                 z1 = jnp.zeros(1, c_ref.dtype)
                 c_ref = c_ref + jnp.concatenate([shift, z1])
                 cd_ref = cd_ref + jnp.concatenate([shift_vel, z1])
-                e_xi = (com[0][:2] + com[1][:2] / w) - (c_ref[:2] + cd_ref[:2] / w)
+                e_xi = stab.dcm_error(self._omega, com[0][:2], com[1][:2], c_ref[:2], cd_ref[:2])
                 foot_off = stab.step_offset(cc.dcm, s.foot_off, e_xi, 1 - sk, p.phase[k] == 0,
                                             p.ss_left[k])
                 dq_leg, dv_leg = stab.leg_offset(sp, mx, d, foot_off - shift,

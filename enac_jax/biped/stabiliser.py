@@ -52,6 +52,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
+from mujoco.mjx._src import support
 
 G = 9.81
 
@@ -92,10 +93,15 @@ def estimated_com(mx_hat, d):
     return (mass @ xipos) / M, (mass @ v) / M
 
 
+def dcm_error(omega, c, cd, c_ref, cd_ref):
+    """ξ − ξ_ref of the divergent component of motion ξ = c + ċ/ω."""
+    return (c + cd / omega) - (c_ref + cd_ref / omega)
+
+
 def dcm_correction(sc, omega, dt, c, cd, c_ref, cd_ref, integ):
     """(Δc̈ (2,), new integral (2,), Δz (2,)): the CoM-acceleration correction of the DCM law
     (module docstring) in x, y, its integral state ∫(ξ − ξ_ref) dt and z_d − z_ref."""
-    e_xi = (c + cd / omega) - (c_ref + cd_ref / omega)
+    e_xi = dcm_error(omega, c, cd, c_ref, cd_ref)
     k = 1.0 + sc.dcm_kp / omega
     integ = integ * (1.0 - sc.integral_leak * dt) + e_xi * dt
     if sc.dcm_ki > 0:
@@ -130,7 +136,6 @@ def leg_offset(spec, mx, d, off, off_vel):
     sole by its offset ``off`` (2, 2) (world x, y) at the rate ``off_vel``, sole orientation and
     height kept, the base fixed: J⁻¹ [Δp; 0] with J the (6, 6) Jacobian of the sole site in the
     leg's own joints (first order)."""
-    from mujoco.mjx._src import support
     dq, dv = [], []
     for f in range(2):
         cols = jnp.asarray(spec.joint_dof[spec.leg_index[f]])
@@ -187,5 +192,5 @@ def stabiliser_acceleration(sc, idx: DcmIndices, omega, dt, mx_hat, d, q0, dq0, 
     return da, integ, dict(com=c, com_vel=cd, dcm_dz=dz)
 
 
-__all__ = ["DcmIndices", "dcm_indices", "estimated_com", "dcm_correction",
+__all__ = ["DcmIndices", "dcm_indices", "estimated_com", "dcm_error", "dcm_correction",
            "stabiliser_acceleration", "step_offset", "leg_offset"]

@@ -56,9 +56,15 @@ def sole_zmp_errors(F, F0, l1, l2, l3, floor=0.25):
     planned = Fr0 > _EPS_FORCE
     den = jnp.where(planned, jnp.maximum(Fr, floor * Fr0), 1.0)
     dz = jnp.where(planned[..., None], jnp.stack([-dMy / den, dMx / den], axis=-1), 0.0)
+    return dz, load_shares(F0)
+
+
+def load_shares(F0):
+    """Each sole's share of the load in the nominal forces F0 (..., 2, 4): (..., 2), ΣF0_f /
+    ΣF0 (0 where F0 carries no load)."""
+    Fr0 = jnp.sum(F0, axis=-1)
     tot = jnp.sum(Fr0, axis=-1, keepdims=True)
-    w = jnp.where(tot > _EPS_FORCE, Fr0 / jnp.where(tot > _EPS_FORCE, tot, 1.0), 0.0)
-    return dz, w
+    return jnp.where(tot > _EPS_FORCE, Fr0 / jnp.where(tot > _EPS_FORCE, tot, 1.0), 0.0)
 
 
 def center_of_pressure(F, points_xy):
