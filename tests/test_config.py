@@ -114,27 +114,33 @@ def _cli(*args, cwd=ROOT):
                           capture_output=True, text=True, timeout=120)
 
 
-def test_cli_bad_input_exit_2_nothing_written(tmp_path):
+def test_cli_bad_input_exit_2_nothing_written(tmp_path, cli_error):
+    """Bad train input: one line, exit status 2, nothing written. One case as a real process
+    (its exit status and an empty stdout: stdout is for results, mjx's warp notice goes to
+    stderr); the others through cli.main in this process (the same code, no interpreter start)."""
     out = tmp_path / "run"
+    r = _cli("train", "--config", "quick", "--out", str(out), "--set", "enac.batch_size=0")
+    assert r.returncode == 2, r.stderr
+    lines = [l for l in r.stderr.strip().splitlines() if not l.startswith("Failed to import")]
+    assert len(lines) == 1 and "enac.batch_size" in lines[0], r.stderr
+    assert r.stdout == "", r.stdout
+    assert not out.exists()
     cases = [
-        ("train", "--config", "quick", "--out", str(out), "--set", "enac.batch_size=0"),
-        ("train", "--config", "quick", "--out", str(out), "--set", "gait.sped=1"),
-        ("train", "--config", str(tmp_path / "missing.yaml"), "--out", str(out)),
-        ("train", "--config", "quick", "--out", str(out), "--set", "model.path=nowhere.xml"),
-        ("train", "--config", "quik", "--out", str(out)),
+        (("--set", "gait.sped=1"), "gait.sped"),
+        (("--config", str(tmp_path / "missing.yaml")), "missing.yaml"),
+        (("--set", "model.path=nowhere.xml"), "model.path"),
+        (("--config", "quik"), "quik"),
     ]
-    for args in cases:
-        r = _cli(*args)
-        assert r.returncode == 2, (args, r.stderr)
-        lines = [l for l in r.stderr.strip().splitlines() if not l.startswith("Failed to import")]
-        assert len(lines) == 1, r.stderr
-        assert r.stdout == "", r.stdout      # stdout is for results (mjx's warp notice goes to stderr)
+    for args, needle in cases:
+        line = cli_error("train", *(("--config", "quick") if args[0] == "--set" else ()), *args,
+                         "--out", str(out))
+        assert needle in line, (args, line)
         assert not out.exists()
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "data.txt").write_text("keep me")
-    r = _cli("train", "--config", "quick", "--out", str(foreign))
-    assert r.returncode == 2 and "not an enac-jax run" in r.stderr
+    line = cli_error("train", "--config", "quick", "--out", str(foreign))
+    assert "not an enac-jax run" in line
     assert sorted(p.name for p in foreign.iterdir()) == ["data.txt"]
 
 
