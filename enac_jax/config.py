@@ -271,6 +271,33 @@ class EnacConfig:
     eps_kl: float = f(0.05, lo=0.0, lo_open=True)
     max_norm: float = f(0.0, lo=0.0)               # 0: no clipping
     max_fall_fraction: float = f(0.5, lo=0.0, hi=1.0)  # more falls than this: skip the update
+    # where the search noise enters. "action" (the default, the paper's SAM): u = μ_θ(x) + σ ε
+    # at every decision, ψ = Σ ∇θ log π. "parameter": one perturbation δ ~ N(0, param_sigma² I)
+    # of θ per episode (state-dependent exploration, Rückstieß et al. 2008: the noise is the
+    # ACTOR's own output for perturbed consequents and sets), the episode run with the mean
+    # action of θ + δ, ψ = δ / param_sigma² (the score of the parameter Gaussian). On this
+    # deterministic episode the critic's R ≈ ψᵀw + J is then a noise-free local linear fit,
+    # whereas per-decision noise spreads R over 198 action dimensions the 62 of ψ cannot explain
+    exploration: Literal["action", "parameter"] = "action"
+    param_sigma: float = f(0.05, lo=0.0, lo_open=True)  # std of δ per θ entry (exploration parameter)
+    # exploration "parameter": after an actor step the kept statistics are re-centred at the new θ
+    # (ψ_i → ψ_i − Δθ / param_sigma², exact: the critic is a linear model of R in θ + δ, so
+    # episodes of earlier θ stay valid samples of it without importance weights)
+    recenter: bool = False
+    # the angle gate stays shut while the statistics hold fewer (forgetting-weighted) episodes
+    # than this. With N < K + 1 the critic's least squares has more unknowns than equations, its
+    # minimum-norm w interpolates the returns, and consecutive such estimates share most of their
+    # data, so the angle test passes long before w means anything; K + 1 poses the critic before
+    # the first step (0: off)
+    min_episodes: float = f(0.0, lo=0.0)
+    # the critic's ridge rule: ridge + ridge_rel · tr(A_ψψ) / K, relative to the mean diagonal of
+    # the statistics (0: the absolute enac.ridge alone). The minimum-norm fit of N ≈ K + 1
+    # episodes is the worst conditioned (OLS variance grows like 1 / (N − K − 1)); a ridge of
+    # 0.1-1 of the mean diagonal keeps its direction useful from N ≈ K / 2 on
+    ridge_rel: float = f(0.0, lo=0.0)
+    # trust region ε_KL · eps_kl_decay^e at episode (update) e: large steps while far from a
+    # good θ, smaller ones near it, where a fixed step overshoots and oscillates (1: constant)
+    eps_kl_decay: float = f(1.0, lo=0.0, hi=1.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -482,6 +509,11 @@ def _cross_checks(cfg: Config) -> None:
                             or cfg.enac.batch_size < 2):
         raise ConfigError("train.probe: needs train.learner enac, enac.mode batched and "
                           "enac.batch_size >= 2")
+    if cfg.enac.exploration == "parameter" and cfg.train.learner != "enac":
+        raise ConfigError("enac.exploration: 'parameter' needs train.learner enac")
+    if cfg.enac.recenter and cfg.enac.exploration != "parameter":
+        raise ConfigError("enac.recenter: needs enac.exploration parameter (episodes of action "
+                          "noise are not samples of a linear model in θ)")
     if cfg.gait.window_step >= cfg.gait.n_steps - 1:
         raise ConfigError("gait.window_step: must be < gait.n_steps - 1")
     # the IK's ZMP-correction span runs gait.preview_time (2.4 steps at the defaults) past the

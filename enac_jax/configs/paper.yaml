@@ -13,12 +13,30 @@ init:
 enac:
   mode: sequential
   batch_size: 1
-  forgetting: 0.98
-  post_step_decay: 0.5
+  # The search noise is one perturbation of θ per episode (state-dependent exploration): with
+  # the SAM's per-decision noise the return of this deterministic episode varies with 198
+  # action dimensions that ψ's 62 cannot explain (return sd 1.4 at σ = 0.03 N·m against a
+  # gradient signal of ~0.06 along the best direction: ~10⁴ episodes for one estimate), with δ
+  # of θ the linear critic explains about half of it (held-out R² 0.5 from 100 episodes)
+  exploration: parameter
+  param_sigma: 0.1
+  # on-policy: the statistics are reset after a step (the Algorithm's critic evaluation at
+  # the new θ); accumulated without forgetting until the next step
+  forgetting: 1.0
+  post_step_decay: 0.0
   gate_eps: 0.5
+  # the critic with N < K + 1: a ridge of 0.3 × the mean diagonal, and the gate shut until 32
+  # episodes (measured: the direction from 32 episodes with this ridge improves as much as
+  # OLS from 100; OLS at N ≈ K + 1 = 63 is the worst)
   ridge: 1.0e-4
+  ridge_rel: 0.3
+  min_episodes: 32
+  # trust region with the exact Fisher I / σ_p² of the search Gaussian: ‖Δθ‖ = σ_p √ε_KL =
+  # 1.0 at the start, × 0.995^(e/2) (0.61 after 200 episodes): steps of 1 overshoot near the
+  # optimum
   step: trust_region
-  eps_kl: 0.02
+  eps_kl: 100.0
+  eps_kl_decay: 0.995
 train:
   updates: 200
   checkpoint_every: 20

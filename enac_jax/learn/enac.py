@@ -38,6 +38,7 @@ __all__ = [
     "all_finite",
     "stats_init",
     "stats_update",
+    "stats_recenter",
     "stats_solve",
     "enac_estimate",
     "discounted_return",
@@ -120,6 +121,27 @@ def stats_update(stats: EnacStats, psi, returns, mask=None, forgetting=1.0) -> E
         b=lam * stats.b + jnp.matmul(phi.T, R, precision=hi),
         n=lam * stats.n + jnp.sum(keep.astype(dtype)),
     )
+
+
+def stats_recenter(stats: EnacStats, shift) -> EnacStats:
+    """The statistics of the same rollouts with every ψ_i replaced by ψ_i − ``shift``.
+
+    With φ̃ = [shift; 0]: Σ λ (φ − φ̃)(φ − φ̃)ᵀ = A − s φ̃ᵀ − φ̃ sᵀ + n φ̃ φ̃ᵀ and Σ λ (φ − φ̃) R =
+    b − φ̃ Σ λ R, where s = Σ λ φ = A[:, K] (the last entry of φ is 1), n = A[K, K] and
+    Σ λ R = b[K]: exact, no rollout has to be kept.  Used with parameter-space exploration
+    (ψ = δ / σ_p², δ = θ' − θ): after a step Δθ the rollouts of the old θ are rollouts at
+    δ − Δθ from the new one, ``shift`` = Δθ / σ_p².  The critic's slope w is unchanged by it (an
+    intercept absorbs any shift); what changes is the Fisher estimate A[:K, :K] / n, which
+    then measures the spread of the samples about the current θ.
+    """
+    dtype = stats.A.dtype
+    K = stats.K
+    d = jnp.concatenate([jnp.asarray(shift, dtype).reshape((K,)), jnp.zeros((1,), dtype)])
+    s = stats.A[:, K]
+    n = stats.A[K, K]
+    A = stats.A - jnp.outer(s, d) - jnp.outer(d, s) + n * jnp.outer(d, d)
+    b = stats.b - d * stats.b[K]
+    return EnacStats(A=0.5 * (A + A.T), b=b, n=stats.n)
 
 
 def _default_rcond(K1: int, dtype) -> float:
@@ -420,6 +442,9 @@ def enac_update(
     post_step_decay=0.0,
     rcond=None,
     equilibrate=False,
+    ridge_rel=0.0,
+    min_n=0.0,
+    fisher=None,
 ) -> EnacUpdate:
     """One pass of the Algorithm ENAC: critic evaluation and gated actor update for one batch.
 
@@ -451,18 +476,28 @@ def enac_update(
     cannot inject NaN at all.  The returned ``w``/``J`` are the raw estimates (NaN visible for
     logging); ``stepped`` (bool) says whether θ changed.
 
+    Well-posedness when N < K + 1 (defaults: off): ``ridge_rel`` adds ridge_rel · tr(A_ψψ) / K to
+    ``ridge`` (a ridge relative to the mean diagonal of the statistics, so it means the same for
+    any scale of ψ and any number of episodes: shrinkage of w towards 0 where the episodes do
+    not determine it); ``min_n`` keeps the gate shut while n < min_n.  ``fisher`` (K, K):
+    the Fisher matrix of the trust region where it is known exactly (parameter-space
+    exploration: I / σ_p²) instead of the estimate A[:K, :K] / n.
+
     Returns :class:`EnacUpdate` ``(theta, opt_state, stats, w, J, angle, stepped, w_ref)``.
     """
     theta = jnp.asarray(theta)
     new_stats = stats_update(stats, psi, returns, mask, forgetting)
-    w, J = stats_solve(new_stats, ridge, rcond=rcond, equilibrate=equilibrate)
+    K = new_stats.K
+    ridge_eff = ridge + ridge_rel * jnp.trace(new_stats.A[:K, :K]) / K
+    w, J = stats_solve(new_stats, ridge_eff, rcond=rcond, equilibrate=equilibrate)
     w = w.astype(theta.dtype)
     finite = all_finite(new_stats) & all_finite(w) & jnp.isfinite(J)
     angle = gate_angle(w, w_ref)
-    open_ = gate_open(angle, gate_eps) & finite & (new_stats.n > 0)
+    open_ = gate_open(angle, gate_eps) & finite & (new_stats.n > 0) & (new_stats.n >= min_n)
 
     w_safe = jnp.where(finite, w, 0.0)
-    fisher = jnp.where(finite, fisher_from_stats(new_stats), 0.0).astype(theta.dtype)
+    F = fisher_from_stats(new_stats) if fisher is None else jnp.asarray(fisher, theta.dtype)
+    fisher = jnp.where(finite, F, 0.0).astype(theta.dtype)
     opt = optax.with_extra_args_support(optimizer)  # plain transformations ignore `fisher`
     updates, cand_opt_state = opt.update(-w_safe, opt_state, theta, fisher=fisher)
     cand_theta = optax.apply_updates(theta, updates)

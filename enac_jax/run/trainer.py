@@ -23,7 +23,7 @@ from flax import struct
 from .. import distributed
 from ..biped.episode import Episode, EpisodeStats
 from ..config import CompareConfig, Config
-from ..learn import fuzzy, policy
+from ..learn import enac as _enac, fuzzy, policy
 from ..learn.baselines import get_learner
 
 
@@ -285,13 +285,31 @@ class Trainer:
         the counter advance."""
         L, n = self.learner, self.batch
         probe = self.cfg.train.probe and L.kind == "action"
+        e = self.cfg.enac
+        # enac.exploration "parameter": one δ ~ N(0, σ_p² I) per episode, the mean action of θ + δ
+        param_explore = L.kind == "action" and e.exploration == "parameter"
+        sig_p = float(e.param_sigma)
+        enac_direct = L.name == "enac" and (param_explore or e.ridge_rel > 0 or e.min_episodes > 0
+                                            or e.eps_kl_decay < 1.0)
 
         def update(ts: TrainState):
             hp = ts.hp
             key, k_roll, k_samp = jax.random.split(ts.key, 3)
             ls0 = ts.lstate if L.with_numbers is None else L.with_numbers(ts.lstate, hp)
             learn = jnp.arange(n) > 0          # train.probe: rollout 0 is not learned from
-            if L.kind == "action":
+            if param_explore:
+                k_delta, k_run = jax.random.split(k_roll)
+                delta = sig_p * jax.random.normal(k_delta, (n,) + ls0.theta.shape, ls0.theta.dtype)
+                if probe:      # rollout 0 runs θ itself
+                    delta = jnp.where(learn[:, None], delta, 0.0)
+                reward_fn, sigma_fn = self.reward_sigma(hp)
+                params = self.ep.params
+                fn = lambda th, k: self.ep.rollout(params, k, reward_fn, self.apply, th, sigma_fn,
+                                                   mode="mean", gamma=hp.gamma)
+                _, R, st, fell, _ = jax.vmap(fn)(ls0.theta + delta, jax.random.split(k_run, n))
+                psi = delta / sig_p ** 2       # ∇θ log N(θ + δ; θ, σ_p² I)
+                finite = jnp.all(jnp.isfinite(psi), axis=1) & jnp.isfinite(R)
+            elif L.kind == "action":
                 explore = learn.astype(jnp.float32) if probe else None
                 psi, R, st, fell, _ = self.rollouts(ls0.theta, k_roll, n, explore=explore, hp=hp,
                                                     mesh=mesh)
@@ -316,7 +334,26 @@ class Trainer:
                 fall_frac = 1.0 - jnp.mean(ok.astype(jnp.float32))
             skip = fall_frac > hp.max_fall_fraction
             mask = (ok & ~skip).astype(jnp.float32)
-            ls = L.update(ls0, psi if L.kind == "action" else thetas, R, mask)
+            if enac_direct:
+                # the registry's ENAC update with the settings it does not take: the ridge rule,
+                # the gate's minimum of episodes and, for parameter exploration, the exact
+                # Fisher matrix I / σ_p² of the search Gaussian in the trust region
+                fisher = jnp.eye(self.K, dtype=ls0.theta.dtype) / sig_p ** 2 if param_explore else None
+                eps_e = ls0.eps_kl * jnp.asarray(e.eps_kl_decay, ls0.eps_kl.dtype) ** ts.update
+                res = _enac.enac_update(
+                    ls0.theta, ls0.opt_state, ls0.stats, psi, R, mask, ridge=ls0.ridge,
+                    forgetting=ls0.forgetting, gate_eps=ls0.gate_eps, w_ref=ls0.w_ref,
+                    optimizer=ls0.replace(eps_kl=eps_e).optimizer(),
+                    post_step_decay=ls0.post_step_decay,
+                    ridge_rel=e.ridge_rel, min_n=e.min_episodes, fisher=fisher)
+                ls = ls0.replace(theta=res.theta, opt_state=res.opt_state, stats=res.stats,
+                                 w_ref=res.w_ref, w=res.w, J=res.J, angle=res.angle,
+                                 stepped=res.stepped)
+            else:
+                ls = L.update(ls0, psi if L.kind == "action" else thetas, R, mask)
+            if param_explore and e.recenter:
+                # the kept rollouts, seen from the new θ: ψ_i − Δθ / σ_p² (Δθ = 0 without a step)
+                ls = ls.replace(stats=_enac.stats_recenter(ls.stats, (ls.theta - ls0.theta) / sig_p ** 2))
             kept = jax.tree_util.tree_map(lambda a, b: jnp.where(skip, a, b), ls0, ls)
             theta = jnp.where(skip, ts.theta, ls.theta)
             new = ts.replace(theta=theta, lstate=kept, key=key, update=ts.update + 1)

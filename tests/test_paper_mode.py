@@ -1,0 +1,71 @@
+"""stats_recenter against a float64 numpy reference, and the parameter-exploration config keys."""
+import numpy as np
+import pytest
+
+from enac_jax import config
+from enac_jax.learn import enac
+
+
+def test_stats_recenter_matches_shifted_rollouts():
+    rng = np.random.default_rng(0)
+    K, N = 7, 5
+    psi = rng.normal(size=(N, K))
+    R = rng.normal(size=N)
+    shift = rng.normal(size=K)
+    lam = 0.9
+    st = enac.stats_init(K)
+    for i in range(N):         # accumulated with forgetting, as the sequential mode does
+        st = enac.stats_update(st, psi[i:i + 1], R[i:i + 1], forgetting=lam)
+    got = enac.stats_recenter(st, shift)
+    # reference: the statistics of the shifted rollouts, in float64
+    wts = lam ** np.arange(N - 1, -1, -1)
+    phi = np.concatenate([psi - shift, np.ones((N, 1))], axis=1)
+    A = (wts[:, None] * phi).T @ phi
+    b = (wts[:, None] * phi).T @ R
+    np.testing.assert_allclose(np.asarray(got.A), A, rtol=2e-5, atol=2e-5)
+    np.testing.assert_allclose(np.asarray(got.b), b, rtol=2e-5, atol=2e-5)
+    np.testing.assert_allclose(float(got.n), wts.sum(), rtol=1e-6)
+    # the critic's slope is the same (the baseline absorbs the shift) when it is well posed
+    w0, J0 = enac.stats_solve(st)
+    K2 = K + 3
+    st2 = enac.stats_update(enac.stats_init(K), rng.normal(size=(K2, K)), rng.normal(size=K2))
+    w0, J0 = enac.stats_solve(st2)
+    w1, J1 = enac.stats_solve(enac.stats_recenter(st2, shift))
+    np.testing.assert_allclose(np.asarray(w1), np.asarray(w0), rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(float(J1), float(J0) + float(np.dot(np.asarray(w0), shift)),
+                               rtol=1e-3, atol=1e-3)
+
+
+def test_parameter_exploration_keys():
+    cfg = config.load("paper")
+    assert cfg.enac.exploration == "parameter"
+    q = config.load("quick").enac       # the other configs keep the paper's SAM and old update
+    assert (q.exploration, q.recenter, q.ridge_rel, q.min_episodes, q.eps_kl_decay) == \
+        ("action", False, 0.0, 0.0, 1.0)
+    with pytest.raises(config.ConfigError):
+        config.load("quick", ["enac.recenter=true"])
+
+
+def test_enac_update_ridge_rule_gate_minimum_and_fisher():
+    import jax.numpy as jnp
+    import optax
+    rng = np.random.default_rng(3)
+    K, N = 6, 4                                   # N < K + 1: the ridge rule poses the critic
+    psi = rng.normal(size=(N, K)) * 20.0
+    R = rng.normal(size=N)
+    rho, sig = 0.3, 0.05
+    opt = enac.make_optimizer("trust_region", eps_kl=4.0)
+    theta = jnp.zeros(K)
+    kw = dict(w_ref=jnp.zeros(K), optimizer=opt, gate_eps=np.pi, ridge_rel=rho)
+    res = enac.enac_update(theta, opt.init(theta), enac.stats_init(K), psi, R,
+                           fisher=np.eye(K) / sig ** 2, **kw)
+    phi = np.concatenate([psi, np.ones((N, 1))], 1)
+    A = phi.T @ phi
+    ridge = rho * np.trace(A[:K, :K]) / K
+    x = np.linalg.solve(A + ridge * np.diag([1.0] * K + [0.0]), phi.T @ R)
+    np.testing.assert_allclose(np.asarray(res.w), x[:K], rtol=1e-3, atol=1e-6)
+    assert bool(res.stepped)
+    # exact Fisher I / σ²: the step has ‖Δθ‖ = σ · sqrt(ε_KL)
+    np.testing.assert_allclose(float(jnp.linalg.norm(res.theta)), sig * 2.0, rtol=1e-4)
+    shut = enac.enac_update(theta, opt.init(theta), enac.stats_init(K), psi, R, min_n=N + 1, **kw)
+    assert not bool(shut.stepped)
