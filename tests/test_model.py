@@ -183,3 +183,75 @@ def test_pd_stand_contacts(model):
     mg = m.body_subtreemass[0] * -m.opt.gravity[2]
     assert abs(fz - mg) < 0.05 * mg, (fz, mg)
     assert abs(d.qpos[2] - m.key("stand").qpos[2]) < 0.01   # still standing
+
+
+def test_sole_touch_sensors(model):
+    """One touch sensor per sole sphere, sensordata order right F1..F4, left F1..F4; each on a
+    sphere site of the foot body, concentric with its sphere and holding it; sensors enabled."""
+    from enac_jax.biped import robot
+    m = model
+    assert not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_SENSOR
+    names = [f"{s}_{n}" for s in ("right", "left") for n in SOLE_LAYOUT]
+    assert m.nsensor == 8
+    for k, n in enumerate(names):
+        s = m.sensor(f"{n}_touch")
+        assert s.id == k and m.sensor_adr[k] == k and m.sensor_dim[k] == 1
+        assert m.sensor_type[k] == mujoco.mjtSensor.mjSENS_TOUCH
+        assert m.sensor_objtype[k] == mujoco.mjtObj.mjOBJ_SITE
+        site, g = int(m.sensor_objid[k]), m.geom(n).id
+        assert m.site_bodyid[site] == m.geom_bodyid[g]
+        assert m.site_type[site] == mujoco.mjtGeom.mjGEOM_SPHERE
+        np.testing.assert_allclose(m.site_pos[site], m.geom_pos[g], atol=1e-12)
+        assert SPHERE_R < m.site_size[site, 0] < 0.025    # holds the sphere, not its neighbours
+    np.testing.assert_array_equal(robot.robot_spec(m).sole_sensors, np.arange(8).reshape(2, 4))
+
+
+def test_estimated_rne_and_base_error_against_mujoco(model):
+    """The CTC's Ĥ a + ĥ of the estimated model (controller.estimated_rne, on the true model's
+    kinematics) against MuJoCo C's mj_rne of the estimated model plus the armature, float64, on
+    random states; and the base rotation error of controller.position_error against
+    mju_subQuat."""
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    from enac_jax.biped import controller, robot
+    m = model
+    spec = robot.robot_spec(m)
+    rng = np.random.default_rng(5)
+    with jax.enable_x64(True):
+        hat = controller.estimated_inertia(m, 0.2, 0.2, 0.2, seed=11, dtype=jnp.float64)
+        mh = hat.to_mujoco(m)
+        mx_hat = hat.apply(mjx.put_model(m))
+        d, dh = mujoco.MjData(m), mujoco.MjData(mh)
+        xs, refs, errs = [], [], []
+        for _ in range(3):
+            q = m.key("stand").qpos.copy()
+            q[:3] += rng.normal(0, 0.1, 3)
+            quat = rng.normal(size=4)
+            q[3:7] = quat / np.linalg.norm(quat)
+            q[7:] += rng.uniform(-0.4, 0.4, m.nq - 7)
+            v, a = rng.normal(0, 1, m.nv), rng.normal(0, 3, m.nv)
+            for dd, mm in ((d, m), (dh, mh)):
+                dd.qpos[:], dd.qvel[:] = q, v
+                mujoco.mj_forward(mm, dd)
+            dh.qacc[:] = a
+            ref = np.zeros(m.nv)
+            mujoco.mj_rne(mh, dh, 1, ref)
+            refs.append(ref + mh.dof_armature * a)
+            xs.append((mjx.put_data(m, d), a))
+            q0 = q.copy()
+            quat0 = q[3:7] + rng.normal(0, 0.3, 4)
+            q0[3:7] = quat0 / np.linalg.norm(quat0)
+            r = np.zeros(3)
+            mujoco.mju_subQuat(r, q0[3:7], q[3:7])
+            errs.append((q, q0, r))
+        ds = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[x[0] for x in xs])
+        got = jax.jit(jax.vmap(lambda dx, a: controller.estimated_rne(mx_hat, dx, a)[0]))(
+            ds, jnp.asarray(np.stack([x[1] for x in xs])))
+        for g, ref in zip(np.asarray(got), refs):
+            np.testing.assert_allclose(g, ref, rtol=0, atol=1e-11 * np.max(np.abs(ref)))
+        for q, q0, r in errs:
+            e = np.asarray(controller.position_error(spec, jnp.asarray(q), jnp.asarray(q0)))
+            np.testing.assert_allclose(e[3:6], r, atol=1e-12)
+            np.testing.assert_allclose(e[:3], q0[:3] - q[:3], atol=1e-15)

@@ -68,3 +68,60 @@ def test_support_polygon_margin_rectangle():
     assert bool(zmp.inside_support_polygon(mid, two, jnp.ones(8, bool)))
     assert not bool(zmp.inside_support_polygon(mid, two, jnp.array([True] * 4 + [False] * 4)))
     assert float(zmp.support_polygon_margin(mid, two, jnp.zeros(8, bool))) == -np.inf
+
+
+def _sole_states(m, spec, rng):
+    """MuJoCo C states with the soles on the floor: both flat (double support), or one foot
+    lifted by a bent knee (single support); spheres sunk 0.2-1 mm, small random motion."""
+    import mujoco
+    geoms = spec.sole_geoms.reshape(-1)
+    for lift in (None, 0, 1, None):
+        d = mujoco.MjData(m)
+        q = m.key("stand").qpos.copy()
+        q[7:] += rng.uniform(-0.003, 0.003, m.nq - 7)
+        if lift is not None:
+            side = ("right", "left")[lift]
+            for j, dq in (("hip_pitch", -0.3), ("knee", 0.6), ("ankle_pitch", -0.3)):
+                q[m.jnt_qposadr[m.joint(f"{side}_{j}").id]] += dq
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        d.qpos[2] -= np.min(d.geom_xpos[geoms, 2] - spec.sole_radius) + rng.uniform(2e-4, 1e-3)
+        d.qvel[:] = rng.normal(0, 0.05, m.nv)
+        d.ctrl[:] = rng.normal(0, 1, m.nu)
+        mujoco.mj_forward(m, d)
+        yield lift, d
+
+
+def test_sole_forces_touch_sensors_against_mujoco():
+    """zmp.sole_forces reads the touch sensors (MJX's sensor stage on MuJoCo C's contacts and
+    constraint forces): equal, in float64, to each sphere's contact normal force by
+    mj_contactForce and to MuJoCo C's own touch readings, in double and single support."""
+    import mujoco
+    from mujoco import mjx
+
+    from enac_jax import config
+    from enac_jax.biped import robot
+    m = mujoco.MjModel.from_xml_path(str(config.resource_path("models/mexone/scene.xml")))
+    spec = robot.robot_spec(m)
+    geoms = spec.sole_geoms.reshape(-1)
+    rng = np.random.default_rng(3)
+    with jax.enable_x64(True):
+        mx = mjx.put_model(m)
+        read = jax.jit(lambda d: zmp.sole_forces(spec, mjx.sensor_acc(mx, d)))
+        for lift, d in _sole_states(m, spec, rng):
+            ref = np.zeros(8)
+            f = np.zeros(6)
+            for i in range(d.ncon):
+                mujoco.mj_contactForce(m, d, i, f)
+                c = d.contact[i]
+                for g in (c.geom1, c.geom2):
+                    ref[geoms == g] += f[0]
+            touching = ref > 0
+            assert touching.sum() >= (4 if lift is None else 2), (lift, ref)
+            if lift is not None:     # the lifted foot reads nothing
+                assert not touching[4 * lift: 4 * lift + 4].any(), (lift, ref)
+            got = np.asarray(read(mjx.put_data(m, d)))
+            assert got.dtype == np.float64 and got.shape == (2, 4)
+            np.testing.assert_allclose(got.reshape(-1), ref, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(d.sensordata[spec.sole_sensors.reshape(-1)], ref,
+                                       rtol=1e-12, atol=1e-12)

@@ -17,9 +17,10 @@ Two forms, ``controller.form``:
   The unactuated base rows are not dropped but satisfied through the contact forces.
 
 Hot loop: Ĥa* + ĥ is one recursive Newton-Euler pass of the estimated model with acceleration a*
-(``mjx.rne(flg_acc=True)``); no mass matrix is formed. It reuses the kinematics MJX has already
-computed for the true model (body poses are the same; only xipos moves with the estimated CoM),
-and forms only the estimated link inertias (cinert): see :func:`estimated_rne`.
+(MuJoCo's ``mj_rne`` with ``flg_acc``); no mass matrix is formed. It reuses the kinematics MJX has
+already computed for the true model (body poses are the same; only xipos moves with the
+estimated CoM), and forms only the estimated link inertias (cinert): see :func:`estimated_rne`.
+Only public ``mjx.Data`` fields and public ``mjx`` functions are used.
 """
 from __future__ import annotations
 
@@ -30,10 +31,8 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco.mjx._src import math as mjx_math
-from mujoco.mjx._src import smooth
-from mujoco.mjx._src import support
 from flax import struct
+from mujoco import mjx
 
 from ..dynamics import inertial_errors
 
@@ -97,9 +96,24 @@ def make_gains(spec: RobotSpec, gcfg) -> Gains:
     return Gains(kp=wn ** 2, kv=2 * gcfg.zeta * wn)
 
 
+def _quat_mul(u, v):
+    """Hamilton product u ⊗ v of quaternions (w, x, y, z)."""
+    return jnp.array([
+        u[0] * v[0] - u[1] * v[1] - u[2] * v[2] - u[3] * v[3],
+        u[0] * v[1] + u[1] * v[0] + u[2] * v[3] - u[3] * v[2],
+        u[0] * v[2] - u[1] * v[3] + u[2] * v[0] + u[3] * v[1],
+        u[0] * v[3] + u[1] * v[2] - u[2] * v[1] + u[3] * v[0],
+    ])
+
+
+def _quat_conj(q):
+    """q⁻¹ of a unit quaternion."""
+    return q * jnp.array([1, -1, -1, -1], q.dtype)
+
+
 def _quat_err_body(q, q0):
     """Rotation vector r (body frame of q) with q ⊗ exp(r) = q0."""
-    dq = mjx_math.quat_mul(mjx_math.quat_inv(q), q0)
+    dq = _quat_mul(_quat_conj(q), q0)
     dq = jnp.where(dq[0] < 0, -dq, dq)
     v = dq[1:]
     s = jnp.linalg.norm(v)
@@ -129,24 +143,78 @@ def _inert_com(inert, ximat, off, mass):
                             off * mass, mass[None]])
 
 
+def _tree_levels(parent):
+    """The bodies by depth in the tree (world first), each level in body order."""
+    depth = np.zeros(len(parent), int)
+    for b in range(1, len(parent)):
+        depth[b] = depth[parent[b]] + 1
+    return [np.nonzero(depth == k)[0] for k in range(depth.max() + 1)]
+
+
+def _inert_mul(i, v):
+    """A cinert (10,) times a motion (6,): the force (torque, force)."""
+    inr = i[jnp.array([[0, 3, 4], [3, 1, 5], [4, 5, 2]])]
+    pos, mass = i[6:9], i[9]
+    return jnp.concatenate((inr @ v[:3] + jnp.cross(pos, v[3:]), mass * v[3:] - jnp.cross(pos, v[:3])))
+
+
+def _motion_cross_force(v, f):
+    """The spatial cross product v ×* f of a motion and a force."""
+    return jnp.concatenate((jnp.cross(v[:3], f[:3]) + jnp.cross(v[3:], f[3:]),
+                            jnp.cross(v[:3], f[3:])))
+
+
+def _rne(m, d, cinert, qacc):
+    """Recursive Newton-Euler with link inertias ``cinert`` (nbody, 10): M qacc + c (nv,)
+    (MuJoCo's mj_rne with flg_acc, without the armature), from the public kinematics of ``d``
+    (cdof, cdof_dot, cvel, qvel: frames at each tree's subtree CoM). The two tree sweeps go
+    level by level: the link accelerations down from the root, the link forces summed up from
+    the leaves."""
+    parent = np.asarray(m.body_parentid)
+    dof_body = np.asarray(m.dof_bodyid)
+    nbody = len(parent)
+    levels = _tree_levels(parent)
+    # per body: Σ over its dofs of cdof_dot q̇ and of cdof q̈ (grouped by the number of dofs)
+    ndof = np.bincount(dof_body, minlength=nbody)
+    vel = jnp.zeros((nbody, 6), d.cdof.dtype)
+    acc = jnp.zeros((nbody, 6), d.cdof.dtype)
+    for k in sorted(set(ndof[ndof > 0].tolist())):
+        bodies = np.nonzero(ndof == k)[0]
+        dofs = np.stack([np.nonzero(dof_body == b)[0] for b in bodies])        # (n, k)
+        vel = vel.at[bodies].set(jnp.sum(d.cdof_dot[dofs] * d.qvel[dofs][..., None], axis=1))
+        acc = acc.at[bodies].set(jnp.sum(d.cdof[dofs] * qacc[dofs][..., None], axis=1))
+    g = jnp.zeros(3, d.cdof.dtype) if m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_GRAVITY \
+        else -m.opt.gravity
+    cacc = jnp.zeros((nbody, 6), d.cdof.dtype).at[0].set(jnp.concatenate([jnp.zeros(3, g.dtype), g]))
+    for ids in levels[1:]:
+        cacc = cacc.at[ids].set(cacc[parent[ids]] + vel[ids] + acc[ids])
+    loc = jax.vmap(lambda i, a, v: _inert_mul(i, a) + _motion_cross_force(v, _inert_mul(i, v)))(
+        cinert, cacc, d.cvel)
+    cfrc = loc
+    for lo, hi in zip(levels[-2::-1], levels[:0:-1]):       # (parent level, child level), leaves up
+        pos = np.searchsorted(lo, parent[hi])
+        cfrc = cfrc.at[lo].set(loc[lo] + jax.ops.segment_sum(cfrc[hi], pos, len(lo)))
+    return jax.vmap(jnp.dot)(d.cdof, cfrc[dof_body])
+
+
 def estimated_rne(mx_hat, d, qacc):
     """Ĥ qacc + ĥ of the estimated model, reusing everything kinematic that MJX has computed.
 
     d must hold the true model's position and velocity stages of the current state (after
-    ``mjx.fwd_position`` and ``mjx.fwd_velocity``). MJX expresses spatial quantities in a frame
-    at each tree's subtree CoM; the frame point is a convention, not physics, so the true
-    model's point serves the estimated model too: ``cdof``, ``cvel`` and ``cdof_dot`` are pure
-    kinematics in that frame and are reused as they are. Only the estimated link inertias
-    ``cinert`` are formed (one flat pass over the bodies), then one Newton-Euler pass (two tree
-    sweeps) gives Ĥ qacc + ĥ. Not needed, and not computed: the estimated model's ``com_pos``
-    and ``com_vel`` (two more tree sweeps).
+    ``mjx.fwd_position`` and ``mjx.fwd_velocity``); only its public fields are read. MJX
+    expresses spatial quantities in a frame at each tree's subtree CoM; the frame point is a
+    convention, not physics, so the true model's point serves the estimated model too: ``cdof``,
+    ``cvel`` and ``cdof_dot`` are pure kinematics in that frame and are reused as they are. Only
+    the estimated link inertias (MuJoCo's cinert: one flat pass over the bodies, as mj_comPos
+    forms them) are formed, then one Newton-Euler pass (two tree sweeps) gives Ĥ qacc + ĥ. Not
+    needed, and not computed: the estimated model's ``com_pos`` and ``com_vel`` (two more tree
+    sweeps). Returns (Ĥ qacc + ĥ, d with that qacc and the estimated qfrc_bias).
     """
     xipos = d.xpos + jnp.einsum("bij,bj->bi", d.xmat, mx_hat.body_ipos)
     off = xipos - d.subtree_com[np.asarray(mx_hat.body_rootid)]
     cinert = jax.vmap(_inert_com)(mx_hat.body_inertia, d.ximat, off, mx_hat.body_mass)
-    dh = d.tree_replace({"_impl.cinert": cinert}).replace(qacc=qacc)
-    dh = smooth.rne(mx_hat, dh, flg_acc=True)
-    return dh.qfrc_bias + mx_hat.dof_armature * qacc, dh
+    bias = _rne(mx_hat, d, cinert, qacc)
+    return bias + mx_hat.dof_armature * qacc, d.replace(qacc=qacc, qfrc_bias=bias)
 
 
 def contact_jacobian(spec: RobotSpec, mx, d, in_contact):
@@ -154,7 +222,7 @@ def contact_jacobian(spec: RobotSpec, mx, d, in_contact):
     rows = []
     for k in range(2):
         body = int(spec.foot_bodies[k])
-        jp_, jr = support.jac(mx, d, d.site_xpos[int(spec.sole_sites[k])], body)
+        jp_, jr = mjx.jac(mx, d, d.site_xpos[int(spec.sole_sites[k])], body)
         J = jnp.concatenate([jp_.T, jr.T], axis=0) * in_contact[k]
         rows.append(J)
     return jnp.concatenate(rows, axis=0)
@@ -220,7 +288,7 @@ def stance_torque(spec: RobotSpec, mx, d, b, stance: int, cop_box=None, yaw=None
     vertical moment (too) inside the friction bound (None: as solved).
     """
     body = int(spec.foot_bodies[stance])
-    jp_, jr = support.jac(mx, d, d.site_xpos[int(spec.sole_sites[stance])], body)
+    jp_, jr = mjx.jac(mx, d, d.site_xpos[int(spec.sole_sites[stance])], body)
     Jc = jnp.concatenate([jp_.T, jr.T], axis=0)                 # (6, nv)
     lam = jnp.linalg.solve(Jc[:, :6].T, b[:6])
     dof = jnp.asarray(spec.joint_dof)

@@ -165,7 +165,7 @@ class Episode:
         spec = robot_spec(m, cfg.model.compensation_joints, source=str(path))
         dev = distributed.model_device()     # this process's own device in a multi-process run
         self.mx = mjx.put_model(m, device=dev)
-        self.spec = spec.with_contacts(self.mx, m)
+        self.spec = spec
         self.ref = reference if reference is not None else build_reference(m, spec, cfg.gait)
         self.gains = ctl.make_gains(self.spec, cfg.controller.gains)
         self.horizon = self.ref.horizon
@@ -419,10 +419,12 @@ class Episode:
         d = mjx.fwd_actuation(mx, d)
         d = mjx.fwd_acceleration(mx, d)
         d = mjx.solve(mx, d)
+        if self.cfg.sim.substeps == 1:   # the sole touch sensors (mjx.step computes its own)
+            d = mjx.sensor_acc(mx, d)
         d = mjx.euler(mx, d)
         for _ in range(self.cfg.sim.substeps - 1):
             d = mjx.step(mx, d)
-        F = zmp.sole_forces(sp, mx, d)
+        F = zmp.sole_forces(sp, d)
         pts = zmp.sole_points_world(sp, d)[..., :2].reshape(8, 2)
         if self.cfg.reward.zmp == "sole":     # eq. (2) per sole, weighted by its share of F0
             dzs, w = zmp.sole_zmp_errors(F, p.F0[k].reshape(2, 4), sp.l1, sp.l2, sp.l3)

@@ -2,11 +2,11 @@
 
 Read once from a MuJoCo model: the actuated hinge joints and their qpos/qvel addresses, the six
 compensation joints (§3.2), the eight sole sensing points F1..F4 of each foot with l1, l2, l3 of
-eq. (2), the foot bodies and sole sites, the joint groups that carry the controller gains.
+eq. (2) and their touch sensors, the foot bodies and sole sites, the joint groups that carry the
+controller gains.
 """
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,26 +44,7 @@ class RobotSpec:
     l2: float
     l3: float
     mass: float                           # kg, whole robot
-    contact_efc: tuple[tuple[int, int], ...] = ()   # filled by with_contacts(mjx model)
-
-    def with_contacts(self, mx, mj_model) -> "RobotSpec":
-        """Record the static MJX contact rows (efc address, normal-carrying rows) for zmp.sole_forces.
-
-        Only the eight sole spheres may collide, so MJX must allocate exactly eight contacts.
-        """
-        from mujoco import mjx
-
-        from ..distributed import model_device
-        c = mjx.make_data(mx, device=model_device())._impl.contact
-        efc = np.asarray(c.efc_address)
-        dims = np.asarray(c.dim)
-        if len(efc) != 8:
-            raise RobotError(f"model: expected 8 sole-floor contacts (only F1..F4 of each foot may "
-                             f"collide), MJX allocates {len(efc)}")
-        pyramidal = mj_model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
-        rows = tuple((int(a), 2 * (int(n) - 1) if (pyramidal and n > 1) else 1)
-                     for a, n in zip(efc, dims))
-        return dataclasses.replace(self, contact_efc=rows)
+    sole_sensors: np.ndarray              # (2, 4) sensordata address of the touch sensor of F1..F4
 
 
 def _group(name: str) -> str:
@@ -89,8 +70,28 @@ def load_model(path: str | Path) -> mujoco.MjModel:
         raise RobotError(f"{path}: cannot load MJCF ({first})") from None
 
 
+def _touch_sensor(m: mujoco.MjModel, name: str, body: int, centre, radius: float,
+                  source: str) -> int:
+    """sensordata address of the touch sensor ``name`` of one sole sphere (centre, radius: the
+    sphere geom in the foot frame): its site must be on the foot body and hold the whole sphere,
+    so that it reads the normal force of that sphere's floor contact."""
+    s = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, name)
+    if s < 0:
+        raise RobotError(f"{source}: sole touch sensor {name!r} not found")
+    site = int(m.sensor_objid[s])
+    if (m.sensor_type[s] != mujoco.mjtSensor.mjSENS_TOUCH
+            or m.sensor_objtype[s] != mujoco.mjtObj.mjOBJ_SITE or m.site_bodyid[site] != body
+            or m.site_type[site] != mujoco.mjtGeom.mjGEOM_SPHERE
+            or np.linalg.norm(m.site_pos[site] - centre) + radius > m.site_size[site, 0]):
+        raise RobotError(f"{source}: sensor {name!r} is not a touch sensor on a sphere site of the "
+                         "foot body holding its sole sphere")
+    return int(m.sensor_adr[s])
+
+
 def robot_spec(m: mujoco.MjModel, compensation_joints=None, source: str = "model") -> RobotSpec:
     """Build the RobotSpec; raises RobotError naming a missing joint, site or sole point."""
+    if m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_SENSOR:
+        raise RobotError(f"{source}: sensors are disabled (the sole forces are touch sensors)")
     free = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
     if len(free) != 1:
         raise RobotError(f"{source}: expected one free joint (floating base), found {len(free)}")
@@ -121,7 +122,7 @@ def robot_spec(m: mujoco.MjModel, compensation_joints=None, source: str = "model
                 raise RobotError(f"{source}: leg joint {n!r} not found")
             row.append(names.index(n))
         leg_index.append(row)
-    foot_bodies, sites, geoms = [], [], []
+    foot_bodies, sites, geoms, touch = [], [], [], []
     for s in FEET:
         b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{s}_foot")
         st = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{s}_sole")
@@ -138,6 +139,8 @@ def robot_spec(m: mujoco.MjModel, compensation_joints=None, source: str = "model
         foot_bodies.append(b)
         sites.append(st)
         geoms.append(row)
+        touch.append([_touch_sensor(m, f"{s}_F{i}_touch", b, m.geom_pos[g], m.geom_size[g, 0],
+                                    source) for i, g in enumerate(row, 1)])
     geoms = np.array(geoms)
     # sensor layout relative to the sole site, in the foot frame (site and geoms on the foot body)
     rel = []
@@ -158,5 +161,5 @@ def robot_spec(m: mujoco.MjModel, compensation_joints=None, source: str = "model
         comp_names=comp, comp_index=comp_index, leg_index=np.array(leg_index), base_body=base_body,
         foot_bodies=np.array(foot_bodies), sole_sites=np.array(sites), sole_geoms=geoms,
         sole_radius=float(m.geom_size[geoms[0, 0], 0]), sole_offsets=off, l1=l1, l2=l2, l3=l3,
-        mass=float(np.sum(m.body_mass)))
+        mass=float(np.sum(m.body_mass)), sole_sensors=np.array(touch))
     return spec

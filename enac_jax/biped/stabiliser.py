@@ -52,7 +52,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
-from mujoco.mjx._src import support
+from mujoco import mjx
 
 G = 9.81
 
@@ -139,7 +139,7 @@ def leg_offset(spec, mx, d, off, off_vel):
     dq, dv = [], []
     for f in range(2):
         cols = jnp.asarray(spec.joint_dof[spec.leg_index[f]])
-        jp, jr = support.jac(mx, d, d.site_xpos[int(spec.sole_sites[f])], int(spec.foot_bodies[f]))
+        jp, jr = mjx.jac(mx, d, d.site_xpos[int(spec.sole_sites[f])], int(spec.foot_bodies[f]))
         J = jnp.concatenate([jp[cols].T, jr[cols].T], axis=0)          # (6, 6)
         z = jnp.zeros(4, off.dtype)
         rhs = jnp.stack([jnp.concatenate([off[f], z]), jnp.concatenate([off_vel[f], z])], axis=1)

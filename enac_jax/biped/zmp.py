@@ -142,20 +142,17 @@ def multibody_zmp(force, torque, point):
     return jnp.stack([px, py], axis=-1)
 
 
-def sole_forces(spec, mx, d):
+def sole_forces(spec, d):
     """Normal contact force at each of the eight sole points from an MJX ``Data``: (2, 4).
 
     Feet ordered as ``spec.feet`` (right, left), points F1..F4. Works under vmap over ``d``.
-    MJX's contact rows are static (one per sole sphere–floor pair): the normal force of contact c
-    is the sum of its ``spec.contact_efc[c]`` pyramid-edge rows (pyramidal cone) or its first row
-    (elliptic); contacts are matched to sole points by their geom ids.
+    The model's touch sensors (``spec.sole_sensors``; a sphere site holding each sole sphere)
+    read the normal force of the contacts in their zone: with a pyramidal cone the sum of the
+    contact's pyramid-edge forces. ``d.sensordata`` must hold the acceleration-stage sensors of
+    the state whose forces are wanted (``mjx.step`` / ``mjx.forward``, or ``mjx.sensor_acc``
+    after ``mjx.solve``).
     """
-    efc_force = d._impl.efc_force
-    normal = jnp.stack([jnp.sum(efc_force[adr: adr + n]) for adr, n in spec.contact_efc])
-    geom = d._impl.contact.geom                                     # (ncon, 2)
-    pts = jnp.asarray(spec.sole_geoms.reshape(-1))                  # (8,)
-    hit = jnp.any(geom[:, :, None] == pts[None, None, :], axis=1)   # (ncon, 8)
-    f = normal @ hit.astype(normal.dtype)
+    f = d.sensordata[jnp.asarray(spec.sole_sensors.reshape(-1))]
     return jnp.maximum(f, 0.0).reshape(2, 4)
 
 

@@ -17,6 +17,8 @@
       <default class="eye"><joint armature="0.0001" damping="0.002"/><motor ctrlrange="-0.2 0.2"/></default>
       <default class="hand"><joint armature="0.0001" damping="0.001"/><motor ctrlrange="-0.5 0.5"/></default>
       <default class="sole"><geom type="sphere" size="0.005" contype="1" conaffinity="0" condim="3" friction="1 0.005 0.0001" group="2" rgba="0.9 0.2 0.2 1"/></default>
+      <!-- touch-sensor zone of a sole sphere: same centre, twice its radius (holds the contact point) -->
+      <default class="sole_zone"><site type="sphere" size="0.01" group="4" rgba="0.2 0.9 0.2 0.3"/></default>
     </default>
   </default>
   <worldbody>
@@ -150,6 +152,10 @@
             <geom name="left_F2" class="sole" pos="0.06 0.03 -0.035"/>
             <geom name="left_F3" class="sole" pos="-0.05 -0.03 -0.035"/>
             <geom name="left_F4" class="sole" pos="-0.05 0.03 -0.035"/>
+            <site name="left_F1_zone" class="sole_zone" pos="0.06 -0.03 -0.035"/>
+            <site name="left_F2_zone" class="sole_zone" pos="0.06 0.03 -0.035"/>
+            <site name="left_F3_zone" class="sole_zone" pos="-0.05 -0.03 -0.035"/>
+            <site name="left_F4_zone" class="sole_zone" pos="-0.05 0.03 -0.035"/>
           </body>
         </body>
       </body>
@@ -177,6 +183,10 @@
             <geom name="right_F2" class="sole" pos="0.06 0.03 -0.035"/>
             <geom name="right_F3" class="sole" pos="-0.05 -0.03 -0.035"/>
             <geom name="right_F4" class="sole" pos="-0.05 0.03 -0.035"/>
+            <site name="right_F1_zone" class="sole_zone" pos="0.06 -0.03 -0.035"/>
+            <site name="right_F2_zone" class="sole_zone" pos="0.06 0.03 -0.035"/>
+            <site name="right_F3_zone" class="sole_zone" pos="-0.05 -0.03 -0.035"/>
+            <site name="right_F4_zone" class="sole_zone" pos="-0.05 0.03 -0.035"/>
           </body>
         </body>
       </body>
@@ -220,4 +230,16 @@
     <motor name="right_ankle_pitch" joint="right_ankle_pitch" class="leg"/>
     <motor name="right_ankle_roll" joint="right_ankle_roll" class="leg"/>
   </actuator>
+  <sensor>
+    <!-- sole force sensors of eq. (2), sensordata order right F1..F4, left F1..F4: the normal
+         force of the contacts inside each sphere's zone -->
+    <touch name="right_F1_touch" site="right_F1_zone"/>
+    <touch name="right_F2_touch" site="right_F2_zone"/>
+    <touch name="right_F3_touch" site="right_F3_zone"/>
+    <touch name="right_F4_touch" site="right_F4_zone"/>
+    <touch name="left_F1_touch" site="left_F1_zone"/>
+    <touch name="left_F2_touch" site="left_F2_zone"/>
+    <touch name="left_F3_touch" site="left_F3_zone"/>
+    <touch name="left_F4_touch" site="left_F4_zone"/>
+  </sensor>
 </mujoco>
