@@ -71,8 +71,9 @@ def _parser():
     rd = sub.add_parser("render", help="a video (MP4 or GIF) of one episode, rendered by MuJoCo")
     rd.add_argument("--run", default=None, metavar="DIR", help="a run folder (its trained θ)")
     rd.add_argument("--config", default=None, help=CFG_HELP + " (learned: the untrained θ0)")
-    rd.add_argument("--controller", default="both", help="ctc | learned | both (default: both, "
-                    "side by side on the same condition)")
+    rd.add_argument("--controller", default="both", help="ctc | stabilised | learned | both "
+                    "(default: both, CTC alone and learned side by side on the same condition; "
+                    "stabilised: CTC with the DCM balance stabiliser)")
     rd.add_argument("--seed", default=None, help="a held-out initial deviation drawn from this "
                     "seed (default: the config's own)")
     rd.add_argument("--steps", default=None, help="a window of N consecutive steps "

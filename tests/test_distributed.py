@@ -297,7 +297,6 @@ def worker_multiprocess(out_path):
     from enac_jax import distributed
     assert distributed.maybe_initialize(initialization_timeout=60)
     import jax
-    import jax.numpy as jnp
     from jax.sharding import PartitionSpec as P
 
     mesh = distributed.make_mesh()

@@ -6,7 +6,6 @@ its first step against the one-step window of the same plan, and the per-sample 
 """
 import dataclasses
 
-import mujoco
 import numpy as np
 import pytest
 

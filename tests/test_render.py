@@ -29,7 +29,7 @@ import numpy as np
 import pytest
 
 from enac_jax import cli, config
-from enac_jax.report import page, video
+from enac_jax.report import video
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -128,7 +128,8 @@ def test_render_bad_input(cli_error, tmp_path):
     cases = [
         (("--run", str(tmp_path / "missing"), "--out", out), "no such run folder"),
         (("--run", str(not_run), "--out", out), "not an enac-jax run folder"),
-        (("--config", "quick", "--controller", "stabilised", "--out", out), "--controller"),
+        (("--config", "quick", "--controller", "stabilised", "--set",
+          "controller.contacts=reference", "--out", out), "controller.dcm.cop_limit"),
         (("--config", "quick", "--controller", "sideways", "--out", out), "--controller"),
         (("--config", "quick", "--size", "640", "--out", out), "--size"),
         (("--config", "quick", "--size", "641x480", "--out", out), "even"),

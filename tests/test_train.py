@@ -1,7 +1,6 @@
 """Training runs: metrics, checkpoints, resume to the same result, init-from, eval and plots."""
 import json
 
-import jax
 import numpy as np
 import pytest
 

@@ -40,12 +40,13 @@ from pathlib import Path
 from ..config import ConfigError
 from ..run.files import check_output, check_run_folder, parse_number
 
-CONTROLLERS = ("ctc", "learned", "both")
+CONTROLLERS = ("ctc", "stabilised", "learned", "both")
 VIDEO_EXTS = (".mp4", ".gif")
 SPEED = 0.25                   # default playback: sim seconds per video second
 BAR_PER_WEIGHT = 0.25          # force bar height [m] for a force equal to the robot's weight
 MAX_SIDE = 4096
-LABELS = {"ctc": "CTC alone", "learned": "CTC + learned compensator",
+LABELS = {"ctc": "CTC alone", "stabilised": "CTC + DCM stabiliser",
+          "learned": "CTC + learned compensator",
           "theta0": "CTC + untrained ACTOR (θ0)"}
 
 # --------------------------------------------------------------------------- headless OpenGL
@@ -521,8 +522,9 @@ def render(tr, theta, out, controller: str = "both", params=None, size=(640, 480
            progress: bool = True) -> dict:
     """Render one episode of ``tr`` (a :class:`enac_jax.run.trainer.Trainer`) to ``out``.
 
-    controller: 'ctc' (CTC alone), 'learned' (CTC + the ACTOR θ at σ = 0) or 'both' (side by
-    side, same condition). params: the condition (default: the config's, ``ep.params.nominal()``).
+    controller: 'ctc' (CTC alone; with ``tr``'s config's stabiliser, if any: 'stabilised'
+    labels it so), 'learned' (CTC + the ACTOR θ at σ = 0) or 'both' (side by side, same
+    condition). params: the condition (default: the config's, ``ep.params.nominal()``).
     size: (W, H) of one view, even (``both``: two views side by side, 2W × H); fps: video
     frames per second; speed: sim seconds per video second; frames: only the first ``frames``
     frames. Returns what was written (frames, seconds, bytes)."""
@@ -530,7 +532,8 @@ def render(tr, theta, out, controller: str = "both", params=None, size=(640, 480
         raise ConfigError(f"--controller {controller!r}: one of {', '.join(CONTROLLERS)}")
     ep = tr.ep
     params = ep.params.nominal() if params is None else params
-    modes = {"ctc": [("ctc", LABELS["ctc"])], "learned": [("mean", learned_label)],
+    modes = {"ctc": [("ctc", LABELS["ctc"])], "stabilised": [("ctc", LABELS["stabilised"])],
+             "learned": [("mean", learned_label)],
              "both": [("ctc", LABELS["ctc"]), ("mean", learned_label)]}[controller]
     panels = []
     for mode, label in modes:
@@ -558,8 +561,7 @@ def main(args) -> int:
     from ..config import load, resolve_path
     controller = str(args.controller)
     if controller not in CONTROLLERS:
-        raise ConfigError(f"--controller {controller!r}: one of {', '.join(CONTROLLERS)} "
-                          "(the stabilised CTC is not built yet)")
+        raise ConfigError(f"--controller {controller!r}: one of {', '.join(CONTROLLERS)}")
     if bool(args.run) == bool(args.config):
         raise ConfigError("render: give --run DIR or --config NAME|FILE (one of them)")
     size = parse_size(args.size)
@@ -571,6 +573,10 @@ def main(args) -> int:
     out = check_output(args.out, VIDEO_EXTS)
     run = check_run_folder(args.run) if args.run else None
     overrides = list(args.overrides)
+    # the stabilised CTC is the config's CTC with the DCM balance stabiliser on (as `enac-jax
+    # walk --controller stabilised`); 'ctc' is the config's controller as it is
+    if controller == "stabilised":
+        overrides.append("controller.stabiliser=dcm")
     src = run / "config.yaml" if run else args.config
     cfg = load(src, overrides)
     if steps is not None:
@@ -589,7 +595,10 @@ def main(args) -> int:
     progress = not args.no_progress
     if progress:
         print("building the episode …", file=sys.stderr, flush=True)
-    if run is not None and not overrides:
+    if controller == "stabilised":     # no θ: the run (if any) gives only its config
+        tr = Trainer(cfg)
+        theta, learned_label = tr.theta0, LABELS["theta0"]
+    elif run is not None and not overrides:
         from ..run.loop import load_run
         cfg, tr, ts = load_run(run)
         theta, learned_label = ts.theta, LABELS["learned"]
@@ -603,7 +612,7 @@ def main(args) -> int:
     else:
         tr = Trainer(cfg)
         theta, learned_label = tr.theta0, LABELS["theta0"]
-        if controller != "ctc" and progress:
+        if controller not in ("ctc", "stabilised") and progress:
             print("note: --config has no trained θ; 'learned' is the untrained ACTOR θ0 (zero "
                   "compensation); give --run DIR for a trained one", file=sys.stderr)
     ep = tr.ep
