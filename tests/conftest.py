@@ -4,13 +4,18 @@ seconds)."""
 import os
 from pathlib import Path
 
-# XLA's CPU compile is single-threaded and most of the suite's time: LLVM at -O1 without its
-# expensive passes compiles the update program in ~30 s instead of ~40 s, and runs it ~5 % slower
-# (2-core machine; no fast-math, so the same floating-point results). Set before JAX starts its
-# backend; the CLI subprocesses of the tests inherit it, so they share the cached programs.
+# XLA's CPU compile is single-threaded and most of the suite's time. Two settings cut it:
+# - XLA's older elemental emitters instead of its MLIR fusion emitters: the σ = 0 trace program
+#   of the quick config compiles in 30 s of CPU instead of 54 s and runs as fast (0.21 s per
+#   333-step rollout either way; its return agrees to 1e-6 relative);
+# - LLVM at -O1 without its expensive passes (the update program: ~30 s instead of ~40 s, ~5 %
+#   slower to run).
+# No fast-math, so the floating-point semantics are the default ones (2-core machine,
+# jax 0.10.2). Set before JAX starts its backend; the CLI subprocesses and the distributed
+# workers of the tests inherit it, so they share the cached programs.
 os.environ["XLA_FLAGS"] = " ".join(filter(None, [
-    os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=1",
-    "--xla_llvm_disable_expensive_passes=true"]))
+    os.environ.get("XLA_FLAGS", ""), "--xla_cpu_use_fusion_emitters=false",
+    "--xla_backend_optimization_level=1", "--xla_llvm_disable_expensive_passes=true"]))
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
