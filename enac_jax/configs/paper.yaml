@@ -32,11 +32,11 @@ enac:
   ridge_rel: 0.3
   min_episodes: 32
   # trust region with the exact Fisher I / σ_p² of the search Gaussian: ‖Δθ‖ = σ_p √ε_KL =
-  # 1.0 at the start, × 0.995^(e/2) (0.61 after 200 episodes): steps of 1 overshoot near the
+  # 1.0 at the start, × 0.99^(e/2) (0.37 after 200 episodes): steps of 1 overshoot near the
   # optimum
   step: trust_region
   eps_kl: 100.0
-  eps_kl_decay: 0.995
+  eps_kl_decay: 0.99
 train:
   updates: 200
   checkpoint_every: 20
