@@ -441,6 +441,16 @@ def _env(devices, **extra):
 
 
 def _spawn(worker, out, env):
+    """Start ``worker`` writing ``out``. Each worker process gets its own persistent compile cache
+    under the suite's (tests/conftest.py): a program it compiles twice (a jitted call and its
+    ``lower().compile()`` for the HLO text) is built once, and no two processes write one entry
+    at the same time (the two jax.distributed processes compile the same programs at once)."""
+    import jax
+    cache = jax.config.jax_compilation_cache_dir
+    if cache:
+        env = dict(env, JAX_COMPILATION_CACHE_DIR=str(Path(cache) / f"dist-{worker}-{Path(out).stem}"),
+                   JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5",
+                   JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
     return subprocess.Popen([sys.executable, str(HERE), worker, str(out)], env=env, cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
