@@ -25,12 +25,16 @@ enac:
   forgetting: 1.0
   post_step_decay: 0.0
   gate_eps: 0.5
-  # the critic with N < K + 1: a ridge of 0.3 × the mean diagonal, and the gate shut until 32
+  # the critic with N < K + 1: a ridge of 0.3 × the mean diagonal, and the gate shut until 24
   # episodes (measured: the direction from 32 episodes with this ridge improves as much as
-  # OLS from 100; OLS at N ≈ K + 1 = 63 is the worst)
+  # OLS from 100; OLS at N ≈ K + 1 = 63 is the worst). 24 rather than 32 gives 8 steps in
+  # 200 episodes instead of 6: learned / CTC-alone σ=0 RMS ZMP over seeds 0..4 = 0.410,
+  # 0.724, 0.613, 0.657, 0.706 (mean 0.622) against 0.407, 0.773, 0.677, 0.705, 0.664
+  # (mean 0.645) with 32; eps_kl_decay 0.98 or param_sigma 0.15 did not help (seeds 1, 2:
+  # 0.744, 0.688 and 0.781, 0.752)
   ridge: 1.0e-4
   ridge_rel: 0.3
-  min_episodes: 32
+  min_episodes: 24
   # trust region with the exact Fisher I / σ_p² of the search Gaussian: ‖Δθ‖ = σ_p √ε_KL =
   # 1.0 at the start, × 0.99^(e/2) (0.37 after 200 episodes): steps of 1 overshoot near the
   # optimum
