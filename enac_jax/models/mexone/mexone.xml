@@ -230,16 +230,4 @@
     <motor name="right_ankle_pitch" joint="right_ankle_pitch" class="leg"/>
     <motor name="right_ankle_roll" joint="right_ankle_roll" class="leg"/>
   </actuator>
-  <sensor>
-    <!-- sole force sensors of eq. (2), sensordata order right F1..F4, left F1..F4: the normal
-         force of the contacts inside each sphere's zone -->
-    <touch name="right_F1_touch" site="right_F1_zone"/>
-    <touch name="right_F2_touch" site="right_F2_zone"/>
-    <touch name="right_F3_touch" site="right_F3_zone"/>
-    <touch name="right_F4_touch" site="right_F4_zone"/>
-    <touch name="left_F1_touch" site="left_F1_zone"/>
-    <touch name="left_F2_touch" site="left_F2_zone"/>
-    <touch name="left_F3_touch" site="left_F3_zone"/>
-    <touch name="left_F4_touch" site="left_F4_zone"/>
-  </sensor>
 </mujoco>
