@@ -1,5 +1,7 @@
 """Checks of the MEXONE MJCF model (the packaged models/mexone/scene.xml). Fast, CPU only."""
 
+import copy
+
 import numpy as np
 import pytest
 import mujoco
@@ -204,6 +206,22 @@ def test_sole_touch_sensors(model):
         np.testing.assert_allclose(m.site_pos[site], m.geom_pos[g], atol=1e-12)
         assert SPHERE_R < m.site_size[site, 0] < 0.025    # holds the sphere, not its neighbours
     np.testing.assert_array_equal(robot.robot_spec(m).sole_sensors, np.arange(8).reshape(2, 4))
+
+
+def test_only_the_soles_collide(model):
+    """robot_spec refuses a model where another robot geom may collide, or a sole sphere cannot
+    touch the floor (MuJoCo's contype / conaffinity rule), naming the geom."""
+    from enac_jax.biped import robot
+    shin = next(g for g in range(model.ngeom) if model.geom_bodyid[g] != 0
+                and not model.geom_contype[g] and not model.geom_conaffinity[g])
+    m = copy.copy(model)
+    m.geom_contype[shin] = 1
+    with pytest.raises(robot.RobotError, match=r"only the sole spheres .* geom '"):
+        robot.robot_spec(m)
+    m = copy.copy(model)
+    m.geom_contype[m.geom("left_F2").id] = 2          # no bit in common with the floor's
+    with pytest.raises(robot.RobotError, match=r"sole sphere 'left_F2' cannot collide"):
+        robot.robot_spec(m)
 
 
 def test_estimated_rne_and_base_error_against_mujoco(model):

@@ -88,6 +88,27 @@ def _touch_sensor(m: mujoco.MjModel, name: str, body: int, centre, radius: float
     return int(m.sensor_adr[s])
 
 
+def _check_only_soles_collide(m: mujoco.MjModel, soles, source: str) -> None:
+    """Only the eight sole spheres may touch the floor (the MJX step's speed, and eq. (2)'s
+    forces): no other geom of the robot takes part in collisions (contype | conaffinity 0 off
+    the world body), and each sole sphere can collide with a geom of the world body (MuJoCo's
+    rule: contype of one & conaffinity of the other, either way)."""
+    soles = set(int(g) for g in soles)
+    con = m.geom_contype | m.geom_conaffinity
+    for g in range(m.ngeom):
+        if con[g] and m.geom_bodyid[g] != 0 and g not in soles:
+            name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"#{g}"
+            raise RobotError(f"{source}: only the sole spheres F1..F4 may collide; geom {name!r} "
+                             "has contype or conaffinity set")
+    world = [g for g in range(m.ngeom) if m.geom_bodyid[g] == 0]
+    for g in sorted(soles):
+        if not any((m.geom_contype[g] & m.geom_conaffinity[w]) | (m.geom_contype[w] & m.geom_conaffinity[g])
+                   for w in world):
+            name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+            raise RobotError(f"{source}: sole sphere {name!r} cannot collide with the floor "
+                             "(contype / conaffinity)")
+
+
 def robot_spec(m: mujoco.MjModel, compensation_joints=None, source: str = "model") -> RobotSpec:
     """Build the RobotSpec; raises RobotError naming a missing joint, site or sole point."""
     if m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_SENSOR:
@@ -142,6 +163,7 @@ def robot_spec(m: mujoco.MjModel, compensation_joints=None, source: str = "model
         touch.append([_touch_sensor(m, f"{s}_F{i}_touch", b, m.geom_pos[g], m.geom_size[g, 0],
                                     source) for i, g in enumerate(row, 1)])
     geoms = np.array(geoms)
+    _check_only_soles_collide(m, geoms.ravel(), source)
     # sensor layout relative to the sole site, in the foot frame (site and geoms on the foot body)
     rel = []
     for k, s in enumerate(FEET):
