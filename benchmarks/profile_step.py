@@ -125,7 +125,7 @@ def main(argv=None) -> int:
     s0 = tp.reset_state(ep)
     for v in a.variants:
         if v == "bare":
-            fn, args = tp.make_bare(ep, a.steps), (tp.broadcast(s0.d, a.batch),)
+            fn, args = tp.make_bare(ep, a.steps, s0), tp.bare_inputs(ep, s0, a.batch)
         else:
             fn, args = tp.make_rollout(ep, tr, a.steps, "stochastic"), tp.rollout_inputs(ep, tr, a.batch)
         c = fn.lower(*args).compile()

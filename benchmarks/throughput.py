@@ -171,21 +171,40 @@ def window(ep, steps: int):
 
 
 # --------------------------------------------------------------------------- the timed functions
-def make_bare(ep, steps: int):
-    """jit(d -> d): scan over ``steps`` of vmap(mjx.step × substeps), zero ctrl."""
+def make_bare(ep, steps: int, s0=None):
+    """jit(d -> d): scan over ``steps`` of vmap(mjx.step × substeps), zero ctrl. With
+    ``sim.impl: warp``, jit((qpos, qvel) -> qpos) instead: vmap over the batch of a scan from
+    ``s0.d`` at those positions and velocities (Warp's contact buffer is one per call, shared
+    by the worlds, so the state is not a batch of whole copies); see :func:`bare_inputs`."""
     import jax
     from mujoco import mjx
-    mx, sub = ep.mx, ep.cfg.sim.substeps
+    mx, sub = ep.mx_sim, ep.cfg.sim.substeps
 
     def one(d):
         for _ in range(sub):
             d = mjx.step(mx, d)
         return d
 
+    if ep.warp:
+        d0 = (reset_state(ep) if s0 is None else s0).d
+
+        def world(q, v):
+            d, _ = jax.lax.scan(lambda c, _: (one(c), None), d0.replace(qpos=q, qvel=v), None,
+                                length=steps)
+            return d.qpos
+        return jax.jit(jax.vmap(world))
+
     def run(d):
         d, _ = jax.lax.scan(lambda c, _: (jax.vmap(one)(c), None), d, None, length=steps)
         return d
     return jax.jit(run)
+
+
+def bare_inputs(ep, s0, B: int):
+    """The arguments of :func:`make_bare`'s function for a batch of ``B`` copies of ``s0``."""
+    if ep.warp:
+        return (broadcast(s0.d.qpos, B), broadcast(s0.d.qvel, B))
+    return (broadcast(s0.d, B),)
 
 
 def make_rollout(ep, tr, steps: int, mode: str):
@@ -393,7 +412,7 @@ def bench_jax(ep, tr, batches, steps: int, variants, repeats: int = 3, on_row=No
     s0 = reset_state(ep) if s0 is None else s0
     fns = {}
     if "bare" in variants:
-        fns["bare"] = make_bare(ep, steps)
+        fns["bare"] = make_bare(ep, steps, s0)
     if "full" in variants:
         fns["full"] = make_rollout(ep, tr, steps, "stochastic")
     if "ctc" in variants:
@@ -412,7 +431,7 @@ def bench_jax(ep, tr, batches, steps: int, variants, repeats: int = 3, on_row=No
     for B in sorted(batches):
         for name, fn in fns.items():
             if name == "bare":
-                args = (broadcast(s0.d, B),)
+                args = bare_inputs(ep, s0, B)
             elif name in ("full", "ctc", "full_projector"):
                 args = rollout_inputs(ep, tr, B)
             elif name == "dyn_mjx_fwd":
@@ -422,6 +441,7 @@ def bench_jax(ep, tr, batches, steps: int, variants, repeats: int = 3, on_row=No
             row = dict(variant=name, batch=B, steps=steps,
                        unit="evals/s" if name.startswith("dyn") else "env-steps/s")
             try:
+                ep.check_worlds(B, f"batch {B}")
                 m = measure(fn, args, repeats)
                 row.update(m, rate=B * steps / m["median_s"])
                 if m.get("cost_flops"):   # the scan body = one step of B envs (see measure)

@@ -60,6 +60,16 @@ class SimConfig:
     ls_iterations: int = f(4, lo=1, hi=100)         # Newton / CG line-search iterations
     solver: Literal["newton", "cg"] = "newton"      # the constraint solver (MuJoCo opt.solver)
     warmstart: bool = True                          # start the solver from the last step's forces
+    # MuJoCo's opt.jacobian: the constraint Jacobian and mass-matrix layout (auto: dense below
+    # 60 dofs, as MEXONE's 42)
+    jacobian: Literal["auto", "dense", "sparse"] = "auto"
+    # MJX's implementation of the physics: jax (pure JAX, every device) or warp (MuJoCo Warp's
+    # kernels through MJX; needs the warp-lang package, mujoco-mjx[warp]). The controller reads the
+    # same public Data fields from either.
+    impl: Literal["jax", "warp"] = "jax"
+    # warp only: the most episodes one program steps at once (vmap batch per device); the
+    # contact buffer is sized for that many
+    warp_worlds: int = f(16384, lo=1, hi=1 << 22)
     # Joint-range constraints cost 36 extra solver rows; the reference stays inside the ranges,
     # so by default only the 32 sole-contact rows go to the solver (MJX speed).
     joint_limits: bool = False

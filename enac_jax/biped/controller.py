@@ -197,6 +197,56 @@ def _rne(m, d, cinert, qacc):
     return jax.vmap(jnp.dot)(d.cdof, cfrc[dof_body])
 
 
+def _motion_cross(v, a):
+    """The spatial cross product v × a of two motions (angular, linear): MuJoCo's mju_crossMotion."""
+    return jnp.concatenate((jnp.cross(v[:3], a[:3]), jnp.cross(v[:3], a[3:]) + jnp.cross(v[3:], a[:3])))
+
+
+def _velocity_plan(m):
+    """Static index plan of :func:`com_velocity`: the tree levels, and per dof the dofs of its
+    body that come before its joint group (padded with ``nv``). A joint group is a hinge or
+    slide dof, a ball joint's three dofs, or a free joint's translation or rotation (mj_comVel
+    moves the velocity on between groups, not between the dofs of one group)."""
+    dof_body = np.asarray(m.dof_bodyid)
+    dof_jnt = np.asarray(m.dof_jntid)
+    jnt_type = np.asarray(m.jnt_type)
+    jnt_dof = np.asarray(m.jnt_dofadr)
+    nv = len(dof_body)
+    free = jnt_type[dof_jnt] == int(mujoco.mjtJoint.mjJNT_FREE)
+    sub = np.where(free & (np.arange(nv) - jnt_dof[dof_jnt] >= 3), 1, 0)
+    group = dof_jnt * 2 + sub                                   # increasing along the dofs
+    before = [np.nonzero((dof_body == dof_body[i]) & (group < group[i]))[0] for i in range(nv)]
+    width = max([1] + [len(b) for b in before])
+    idx = np.full((nv, width), nv)
+    for i, b in enumerate(before):
+        idx[i, :len(b)] = b
+    free_lin = free & (sub == 0)
+    return _tree_levels(np.asarray(m.body_parentid)), idx, free_lin
+
+
+def com_velocity(m, d):
+    """``d`` with ``cvel`` and ``cdof_dot`` (MuJoCo's mj_comVel, MJX's ``com_vel``) from its
+    public ``cdof`` and ``qvel``: the link velocities summed down the tree, level by level, and
+    each dof's cdof_dot the cross product of the velocity before its joint group with its cdof
+    (zero for a free joint's translation). Pure JAX on public fields, for an implementation
+    whose position stages leave these to the caller (MJX's Warp backend exposes ``kinematics``
+    and ``com_pos``, not ``com_vel``)."""
+    levels, idx, free_lin = _velocity_plan(m)
+    parent = np.asarray(m.body_parentid)
+    dof_body = np.asarray(m.dof_bodyid)
+    nbody = len(parent)
+    v = d.cdof * d.qvel[:, None]                                     # (nv, 6)
+    body_v = jax.ops.segment_sum(v, jnp.asarray(dof_body), nbody)
+    cvel = jnp.zeros((nbody, 6), v.dtype)
+    for ids in levels[1:]:
+        cvel = cvel.at[ids].set(cvel[parent[ids]] + body_v[ids])
+    vpad = jnp.concatenate([v, jnp.zeros((1, 6), v.dtype)])
+    pre = cvel[parent[dof_body]] + jnp.sum(vpad[idx], axis=1)
+    cdof_dot = jax.vmap(_motion_cross)(pre, d.cdof)
+    cdof_dot = jnp.where(jnp.asarray(free_lin)[:, None], 0.0, cdof_dot)
+    return d.replace(cvel=cvel, cdof_dot=cdof_dot)
+
+
 def estimated_rne(mx_hat, d, qacc):
     """Ĥ qacc + ĥ of the estimated model, reusing everything kinematic that MJX has computed.
 

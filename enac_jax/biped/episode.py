@@ -42,6 +42,62 @@ from .gait import build_reference, single_support_left
 from .robot import robot_spec, load_model
 
 
+def _warp_model(m: mujoco.MjModel, device):
+    """MJX's Warp backend of ``m`` (``mjx.put_model(m, impl="warp")``), or a ConfigError
+    naming ``sim.impl`` when warp-lang is missing."""
+    try:
+        mx = mjx.put_model(m, device=device, impl="warp")
+    except (RuntimeError, ImportError) as e:
+        raise ConfigError(f"sim.impl: warp needs the warp-lang package "
+                          f"(pip install 'mujoco-mjx[warp]'): {e}") from None
+    # Warp's kernels print a warning per world and step when the solver stops at its iteration
+    # limit, which this project's few solver iterations do by design (RESULTS §1); the contact
+    # and constraint buffer overflow warnings stay on. (The switch is Warp's own option, not in
+    # MuJoCo's MjOption: MJX keeps it in the option's implementation part.)
+    from mujoco.mjx.third_party.mujoco_warp import OverflowType
+    quiet = ~int(OverflowType.ITERATIONS) & ~int(OverflowType.LS_ITERATIONS)
+    return mx.tree_replace({"opt._impl.warn_overflow": int(mx.opt._impl.warn_overflow) & quiet})
+
+
+def _warp_data(m: mujoco.MjModel, device, worlds: int, ncon: int):
+    """Warp ``Data`` whose buffers hold ``worlds`` episodes stepped at once: the contact buffer is
+    shared by all the worlds of a call (``naconmax`` in all, one per colliding sole sphere and
+    world: ``ncon``), the constraint rows are per world (``njmax``: each contact's pyramid, plus the
+    joint ranges when they are on)."""
+    condim = int(np.max(m.geom_condim))
+    rows = 2 * (condim - 1) if m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL else condim
+    limits = 0 if m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_LIMIT else 2 * m.njnt
+    return mjx.make_data(m, device=device, impl="warp", naconmax=ncon * worlds,
+                         njmax=ncon * rows + limits)
+
+
+def _in_program(d):
+    """``d`` with its large constant-valued arrays (Warp's contact buffer) made inside the
+    program (``jnp.full``) instead of embedded in it as literals of many megabytes."""
+    def leaf(x):
+        if x.size < (1 << 16):
+            return x
+        a = np.asarray(x)
+        v = a.reshape(-1)[0]
+        return jnp.full(a.shape, v, a.dtype) if np.all(a == v) else x
+    return jax.tree_util.tree_map(leaf, d)
+
+
+# the fields that carry a Warp world's state from one step to the next (and what the next step's
+# controller reads before it recomputes the rest)
+_STATE_FIELDS = ("qpos", "qvel", "act", "qacc_warmstart", "time", "ctrl", "qfrc_constraint",
+                 "sensordata")
+
+
+def _freeze(live, d, old, warp: bool):
+    """``d`` where ``live``, else ``old``: a fallen episode stays at its last finite state. For
+    MJX's JAX implementation every field; for Warp the per-world state fields (its contact
+    buffer is shared by the worlds of a call and must not be selected per world)."""
+    if not warp:
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(live, a, b), d, old)
+    return d.replace(**{f: jnp.where(live, getattr(d, f), getattr(old, f)) for f in _STATE_FIELDS})
+
+
 @struct.dataclass
 class EnvState:
     d: mjx.Data
@@ -157,6 +213,9 @@ class Episode:
         m.opt.ls_iterations = cfg.sim.ls_iterations
         m.opt.solver = {"newton": mujoco.mjtSolver.mjSOL_NEWTON,
                         "cg": mujoco.mjtSolver.mjSOL_CG}[cfg.sim.solver]
+        m.opt.jacobian = {"auto": mujoco.mjtJacobian.mjJAC_AUTO,
+                          "dense": mujoco.mjtJacobian.mjJAC_DENSE,
+                          "sparse": mujoco.mjtJacobian.mjJAC_SPARSE}[cfg.sim.jacobian]
         if not cfg.sim.warmstart:
             m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_WARMSTART)
         if not cfg.sim.joint_limits:
@@ -164,7 +223,11 @@ class Episode:
         self.mj_model = m
         spec = robot_spec(m, cfg.model.compensation_joints, source=str(path))
         dev = distributed.model_device()     # this process's own device in a multi-process run
+        # self.mx (MJX's JAX implementation) serves the controller, the estimated model and
+        # the Jacobians; self.mx_sim steps the physics (the same model, or MJX's Warp backend)
         self.mx = mjx.put_model(m, device=dev)
+        self.warp = cfg.sim.impl == "warp"
+        self.mx_sim = _warp_model(m, dev) if self.warp else self.mx
         self.spec = spec
         self.ref = reference if reference is not None else build_reference(m, spec, cfg.gait)
         self.gains = ctl.make_gains(self.spec, cfg.controller.gains)
@@ -218,7 +281,8 @@ class Episode:
         if com_vel_ref is None:
             com_vel_ref = (np.gradient(com_ref, r.dt, axis=0) if r.horizon > 1
                            else np.zeros_like(com_ref))
-        self._d0 = mjx.make_data(self.mx, device=dev)
+        self._d0 = (_warp_data(m, dev, cfg.sim.warp_worlds, int(np.size(spec.sole_geoms))) if self.warp
+                    else mjx.make_data(self.mx, device=dev))
         f32 = jnp.float32
         rng = np.random.default_rng(cfg.init.seed)
         fixed_dev = (jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.joint_dev, f32),
@@ -332,17 +396,24 @@ class Episode:
         dq, dv = self.initial_deviation(params, key)
         qpos = params.q0[0].at[self.leg_q].add(dq)
         qvel = params.dq0[0].at[self.leg_v].add(dv)
-        d = self._d0.replace(qpos=qpos, qvel=qvel)
-        d = mjx.kinematics(self.mx, d)
+        d0 = _in_program(self._d0) if self.warp else self._d0
+        d = mjx.kinematics(self.mx_sim, d0.replace(qpos=qpos, qvel=qvel))
         site = int(self.spec.sole_sites[self.stance])
         # the stance sole starts at the static penetration of the soft contact under the weight
         qpos = qpos.at[2].add(-(d.site_xpos[site, 2] - params.sole_z0))
-        d = self._d0.replace(qpos=qpos, qvel=qvel)
+        d = d0.replace(qpos=qpos, qvel=qvel)
         z = jnp.zeros((), jnp.float32)
         return EnvState(d=d, k=jnp.zeros((), jnp.int32), F=params.F0[0].reshape(2, 4),
                         dzmp=jnp.zeros(2, jnp.float32), r=z, done=jnp.zeros((), bool),
                         fell=jnp.zeros((), bool), dcm_int=jnp.zeros(2, jnp.float32),
                         foot_off=jnp.zeros((2, 2), jnp.float32))
+
+    def check_worlds(self, n: int, what: str) -> None:
+        """ConfigError unless one program may step ``n`` episodes at once (``sim.warp_worlds``
+        with Warp, whose contact buffer is sized for that many; anything with MJX's JAX)."""
+        if self.warp and n > self.cfg.sim.warp_worlds:
+            raise ConfigError(f"sim.warp_worlds: {self.cfg.sim.warp_worlds} is fewer than the {n} "
+                              f"episodes {what} steps at once")
 
     # ------------------------------------------------------------------ step
     def _fallen(self, d):
@@ -357,8 +428,11 @@ class Episode:
         """One control step. u: (6,) compensation torques on the compensation joints."""
         mx, sp, p, cc = self.mx, self.spec, params, self.cfg.controller
         k = jnp.minimum(s.k, self.horizon - 1)
-        d = mjx.fwd_position(mx, s.d)
-        d = mjx.fwd_velocity(mx, d)
+        if self.warp:     # Warp exposes the position stages; the velocity stage is ours
+            d = ctl.com_velocity(mx, mjx.com_pos(self.mx_sim, mjx.kinematics(self.mx_sim, s.d)))
+        else:
+            d = mjx.fwd_position(mx, s.d)
+            d = mjx.fwd_velocity(mx, d)
         loaded = jnp.sum(s.F, axis=1) > 0.02 * self._weight
         sk = p.stance[k] if self.dynamic_stance else self.stance   # this sample's stance sole
         if cc.contacts == "reference":
@@ -416,14 +490,18 @@ class Episode:
         tau = jnp.clip(tau, -p.torque_limit, p.torque_limit)
         on = (s.k >= p.push_window[0]) & (s.k < p.push_window[1])
         d = d.replace(ctrl=tau, xfrc_applied=jnp.where(on, p.push_force, 0.0))
-        d = mjx.fwd_actuation(mx, d)
-        d = mjx.fwd_acceleration(mx, d)
-        d = mjx.solve(mx, d)
-        if self.cfg.sim.substeps == 1:   # the sole touch sensors (mjx.step computes its own)
-            d = mjx.sensor_acc(mx, d)
-        d = mjx.euler(mx, d)
-        for _ in range(self.cfg.sim.substeps - 1):
-            d = mjx.step(mx, d)
+        if self.warp:     # whole steps (the position stages again, then the rest, sensors included)
+            for _ in range(self.cfg.sim.substeps):
+                d = mjx.step(self.mx_sim, d)
+        else:
+            d = mjx.fwd_actuation(mx, d)
+            d = mjx.fwd_acceleration(mx, d)
+            d = mjx.solve(mx, d)
+            if self.cfg.sim.substeps == 1:   # the sole touch sensors (mjx.step computes its own)
+                d = mjx.sensor_acc(mx, d)
+            d = mjx.euler(mx, d)
+            for _ in range(self.cfg.sim.substeps - 1):
+                d = mjx.step(mx, d)
         F = zmp.sole_forces(sp, d)
         pts = zmp.sole_points_world(sp, d)[..., :2].reshape(8, 2)
         if self.cfg.reward.zmp == "sole":     # eq. (2) per sole, weighted by its share of F0
@@ -436,7 +514,7 @@ class Episode:
         finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.isfinite(F))
         fell_now = ~finite | self._fallen(d)
         live = ~s.done & ~fell_now
-        new_d = jax.tree_util.tree_map(lambda a, b: jnp.where(live, a, b), d, s.d)
+        new_d = _freeze(live, d, s.d, self.warp)
         cop, Fr = zmp.center_of_pressure(F.reshape(8), pts)
         active = F.reshape(8) > 0.01 * self._weight
         margin = zmp.support_polygon_margin(cop, pts, active)

@@ -263,6 +263,7 @@ def walk(cfg: Config, controller: str, steps: int, seeds, run=None, theta=None,
     elif np.shape(theta) != np.shape(tr.theta0):
         raise ConfigError(f"walk: the run's θ has {np.shape(theta)[0]} parameters, the ACTOR of "
                           f"its config {np.shape(tr.theta0)[0]}")
+    ep.check_worlds(len(seeds), "the walk")
     params, keys = seed_conditions(ep, wcfg, seeds)
     if nominal:
         params = params.replace(init_random=jnp.zeros_like(params.init_random))
