@@ -94,7 +94,7 @@ for s in "${STEPS[@]}"; do
         && grep -E 'env-steps/s' "$DIR/profile.log" ;;
     learning)
       cache="$TMP/enac-jax-suite-cache"
-      rm -rf "$cache"
+      rm -rf "$cache" "$cache-warp"
       for run in cold warm; do
         step "learning $run" "$DIR/learning_$run.log" "$PY" benchmarks/learning.py \
           --config "$CONFIG" --max-updates 6 --cache "$cache" --out "$DIR/learning_$run.json" \

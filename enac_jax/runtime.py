@@ -7,6 +7,10 @@
   ``ENAC_JAX_CACHE_DIR=""`` turns it off. A cache directory already configured
   (``JAX_COMPILATION_CACHE_DIR``, or ``jax.config`` in the calling process) wins.
 
+* MuJoCo Warp's kernel cache (``sim.impl: warp``; its kernels compile in about 100 s cold) beside
+  it, in ``<that directory>-warp`` (``WARP_CACHE_PATH``; one the user set wins); with no
+  persistent XLA cache (``cache=False``, the benchmarks' cold times) a fresh, empty directory.
+
 XLA_FLAGS are left as the user set them. ``--xla_gpu_autotune_level=0`` shortens a cold GPU
 compile, but measured like for like on one H200 (RESULTS §4) it makes the MJX step ~20 % slower
 (full step 2.72 → 2.25 M env-steps/s at batch 16384) and saves only ~4 s of the update's cold
@@ -41,8 +45,10 @@ def configure(cache: str | os.PathLike | bool | None = None) -> dict:
     if cache is False:
         jax.config.update("jax_enable_compilation_cache", False)
         done["cache_dir"] = None
+        done["warp_cache_dir"] = _warp_cache(None)
         return done
     if cache is None and jax.config.jax_compilation_cache_dir:   # the user's (or tests') wins
+        done["warp_cache_dir"] = _warp_cache(Path(jax.config.jax_compilation_cache_dir))
         return done
     d = cache_dir() if cache is None else Path(cache).expanduser()
     if d is None:
@@ -54,4 +60,18 @@ def configure(cache: str | os.PathLike | bool | None = None) -> dict:
     jax.config.update("jax_compilation_cache_dir", str(d))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     done["cache_dir"] = str(d)
+    done["warp_cache_dir"] = _warp_cache(d)
     return done
+
+
+def _warp_cache(xla_dir: Path | None) -> str | None:
+    """Point MuJoCo Warp's kernel cache at ``<xla_dir>-warp`` (a new temporary directory when
+    ``xla_dir`` is None), unless ``WARP_CACHE_PATH`` is set already; Warp reads it when it
+    starts, at the first Warp model. Returns the directory in use."""
+    if "WARP_CACHE_PATH" not in os.environ:
+        if xla_dir is None:
+            import tempfile
+            os.environ["WARP_CACHE_PATH"] = tempfile.mkdtemp(prefix="enac-jax-warp-")
+        else:
+            os.environ["WARP_CACHE_PATH"] = str(xla_dir.with_name(xla_dir.name + "-warp"))
+    return os.environ["WARP_CACHE_PATH"]

@@ -273,3 +273,34 @@ def test_estimated_rne_and_base_error_against_mujoco(model):
             e = np.asarray(controller.position_error(spec, jnp.asarray(q), jnp.asarray(q0)))
             np.testing.assert_allclose(e[3:6], r, atol=1e-12)
             np.testing.assert_allclose(e[:3], q0[:3] - q[:3], atol=1e-15)
+
+
+def test_com_velocity_against_mujoco(model):
+    """controller.com_velocity (cvel and cdof_dot from the public cdof and qvel, for MJX's Warp
+    backend, which exposes no velocity stage) against MuJoCo C's mj_comVel, float64, on random
+    states with the base free joint moving."""
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    from enac_jax.biped import controller
+    m = model
+    rng = np.random.default_rng(7)
+    d = mujoco.MjData(m)
+    with jax.enable_x64(True):
+        mx = mjx.put_model(m)
+        f = jax.jit(lambda dx: controller.com_velocity(mx, dx))
+        for _ in range(3):
+            q = m.key("stand").qpos.copy()
+            quat = rng.normal(size=4)
+            q[3:7] = quat / np.linalg.norm(quat)
+            q[7:] += rng.uniform(-0.4, 0.4, m.nq - 7)
+            d.qpos[:], d.qvel[:] = q, rng.normal(0, 1, m.nv)
+            mujoco.mj_forward(m, d)
+            dx = mjx.put_data(m, d).replace(cvel=jnp.zeros((m.nbody, 6)),
+                                            cdof_dot=jnp.zeros((m.nv, 6)))
+            got = f(dx)
+            for name in ("cvel", "cdof_dot"):
+                ref = getattr(d, name)
+                np.testing.assert_allclose(np.asarray(getattr(got, name)), ref, rtol=0,
+                                           atol=1e-12 * np.max(np.abs(ref)), err_msg=name)
