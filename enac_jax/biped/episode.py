@@ -46,6 +46,10 @@ def _warp_model(m: mujoco.MjModel, device):
     """MJX's Warp backend of ``m`` (``mjx.put_model(m, impl="warp")``), or a ConfigError
     naming ``sim.impl`` when warp-lang is missing."""
     try:
+        import warp
+        # Warp prints its start-up banner and a line per kernel module on stdout, which carries
+        # the commands' JSON results; its cache directory is runtime.configure's
+        warp.config.log_level = warp.LOG_WARNING
         mx = mjx.put_model(m, device=device, impl="warp")
     except (RuntimeError, ImportError) as e:
         raise ConfigError(f"sim.impl: warp needs the warp-lang package "
