@@ -30,6 +30,13 @@
 #               --controller learned and stabilised on the same held-out seeds (20 steps, 32
 #               seeds) -> walk_train.log, walk_learned.json, walk_stabilised_walkcfg.json
 #
+#   ctc         (not in the default) benchmarks/ctc_table.py --forms hybrid: CTC alone's table
+#               (exact model and the default mismatch) -> ctc.json, ctc.log
+#
+# SET (space-separated KEY=VALUE) is passed as --set overrides to every step's commands, e.g.
+# SET=sim.impl=warp for MJX's Warp backend (warp-lang importable); MUJOCO_C=0 leaves the MuJoCo C
+# baseline out of the throughput step.
+#
 # Every step also leaves device.txt (GPU name, memory and clock from nvidia-smi, date, Python,
 # XLA_FLAGS, git commit). Environment: CONFIG (default gpu: a config name or a YAML path),
 # PYTHON (default python3), XLA_FLAGS (passed through; RESULTS uses XLA's default autotune level,
@@ -68,6 +75,9 @@ show() { "$PY" -c 'import json, sys
 d = json.load(open(sys.argv[1]))
 print(sys.argv[1] + ": " + ", ".join(f"{k}={d.get(k)}" for k in sys.argv[2:]))' "$@"; }
 
+SETS=(); for o in ${SET:-}; do SETS+=(--set "$o"); done
+CARGS=(--mujoco-c --c-procs "$(nproc)"); [ "${MUJOCO_C:-1}" = 0 ] && CARGS=()
+
 failed=0
 step() {   # step NAME LOG COMMAND...: run, log stdout+stderr, report failure
   local name=$1 log=$2; shift 2
@@ -83,8 +93,8 @@ for s in "${STEPS[@]}"; do
   case $s in
     throughput)
       step throughput "$DIR/throughput.log" "$PY" benchmarks/throughput.py --config "$CONFIG" \
-        --batches 4096,16384 --variants bare,full --steps 100 --mujoco-c --c-procs "$(nproc)" \
-        --out "$DIR/throughput.json" \
+        "${SETS[@]}" --batches "${BATCHES:-4096,16384}" --variants bare,full --steps 100 \
+        "${CARGS[@]}" --out "$DIR/throughput.json" \
         && grep -E '^(\||- )' "$DIR/throughput.log" ;;
     profile)
       rm -rf "$TMP/enac-jax-profile"
@@ -97,7 +107,7 @@ for s in "${STEPS[@]}"; do
       rm -rf "$cache" "$cache-warp"
       for run in cold warm; do
         step "learning $run" "$DIR/learning_$run.log" "$PY" benchmarks/learning.py \
-          --config "$CONFIG" --max-updates 6 --cache "$cache" --out "$DIR/learning_$run.json" \
+          --config "$CONFIG" "${SETS[@]}" --max-updates 6 --cache "$cache" --out "$DIR/learning_$run.json" \
           && show "$DIR/learning_$run.json" ctc_rms_mm target_mm updates_to_target \
                rollouts_to_target first_update_s update_s_median_warm time_to_target_s
       done ;;
@@ -110,7 +120,7 @@ for s in "${STEPS[@]}"; do
       IFS=';' read -ra SETTINGS <<< "${SOLVERS:--;sim.warmstart=false;sim.ls_iterations=2;sim.ls_iterations=1}"
       i=0
       for setting in "${SETTINGS[@]}"; do
-        sets=(); [ "$setting" != "-" ] && for o in $setting; do sets+=(--set "$o"); done
+        sets=("${SETS[@]}"); [ "$setting" != "-" ] && for o in $setting; do sets+=(--set "$o"); done
         tag="solver$i"; i=$((i + 1))
         echo "$setting" > "$DIR/$tag.setting"
         step "solvers [$setting] throughput" "$DIR/${tag}_throughput.log" "$PY" benchmarks/throughput.py \
@@ -120,6 +130,9 @@ for s in "${STEPS[@]}"; do
           "$PY" benchmarks/ctc_table.py --config "$CONFIG" "${sets[@]}" --forms hybrid \
           --out "$DIR/${tag}_ctc.json" && grep -E '^\| hybrid' "$DIR/${tag}_ctc.log"
       done ;;
+    ctc)
+      step ctc "$DIR/ctc.log" "$PY" benchmarks/ctc_table.py --config "$CONFIG" "${SETS[@]}" \
+        --forms hybrid --out "$DIR/ctc.json" && grep -E '^\| hybrid' "$DIR/ctc.log" ;;
     walk)
       for ctl in ctc stabilised; do
         step "walk $ctl" "$DIR/walk_$ctl.log" sh -c "$PY -m enac_jax.cli walk --config \
@@ -148,7 +161,7 @@ for s in "${STEPS[@]}"; do
                cop_rms_x cop_rms_y walk_s seconds
       done ;;
     *)
-      echo "!! unknown step '$s' (throughput, profile, learning, solvers, walk, walktrain)"; failed=1 ;;
+      echo "!! unknown step '$s' (throughput, profile, learning, solvers, ctc, walk, walktrain)"; failed=1 ;;
   esac
 done
 echo "== done ($(date -u +%T)): $DIR"

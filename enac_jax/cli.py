@@ -26,6 +26,11 @@ def _parser():
     t.add_argument("--force", action="store_true", help="resume even if the config changed")
     t.add_argument("--init-from", default=None, metavar="DIR", help="start from another run's θ")
     t.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
+    t.add_argument("--seeds", default=None, metavar="N", help="N runs, seeds K..K+N-1 "
+                   "(train.seed = model_error.seed), into OUT/seed-K…, their summary in "
+                   "OUT/seeds.json and on stdout (mean ± sd of learned / CTC alone)")
+    t.add_argument("--first-seed", default="0", metavar="K", help="the first seed of --seeds "
+                   "(default 0)")
     t.add_argument("--no-progress", action="store_true")
     e = sub.add_parser("eval", help="evaluate a run (or CTC alone) and print JSON")
     e.add_argument("--run", default=None)
@@ -163,6 +168,18 @@ def main(argv=None) -> int:
         return 130
 
 
+def _count(flag: str, text: str, lo: int) -> int:
+    """An integer command-line value ≥ ``lo``, or a ConfigError naming ``flag``."""
+    from .config import ConfigError
+    try:
+        v = int(text)
+    except ValueError:
+        raise ConfigError(f"{flag}: expected an integer, got {text!r}") from None
+    if v < lo:
+        raise ConfigError(f"{flag}: must be >= {lo}, got {v}")
+    return v
+
+
 def _load_cfg(path, overrides):
     from .config import load
     cfg = load(path, overrides)
@@ -180,6 +197,8 @@ def _dispatch(args) -> int:
         if args.resume:
             run = Path(args.resume)
             from .config import ConfigError
+            if args.seeds is not None:
+                raise ConfigError("--seeds: not with --resume (resume each OUT/seed-K run)")
             if not (run / "enac_run.json").exists():
                 raise ConfigError(f"{run}: not an enac-jax run folder (nothing to resume)")
             cfg_path = run / "config.yaml" if args.config is None else args.config
@@ -190,6 +209,16 @@ def _dispatch(args) -> int:
         name = args.config or "quick"
         cfg = _load_cfg(name, args.overrides)
         out = Path(args.out) if args.out else Path("runs") / Path(name).stem
+        if args.seeds is not None:
+            from .config import ConfigError
+            from .run.seeds import train_seeds
+            n, k = _count("--seeds", args.seeds, 1), _count("--first-seed", args.first_seed, 0)
+            if args.init_from:
+                raise ConfigError("--seeds: not with --init-from (every seed starts from θ0)")
+            summary = train_seeds(name, args.overrides, out, list(range(k, k + n)),
+                                  overwrite=args.overwrite, progress=not args.no_progress)
+            print(json.dumps(summary, indent=1))
+            return 0
         train(cfg, out, init_from=args.init_from, overwrite=args.overwrite,
               progress=not args.no_progress)
         return 0
