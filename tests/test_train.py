@@ -98,3 +98,33 @@ def test_program_key_shares_only_what_the_loop_reads(runs):
     a, b = Trainer(cfg), Trainer(config.load("quick", OVR + ["train.seed=5"]))
     assert a.ep is b.ep and a.update is b.update
     assert not (a.init_state().key == b.init_state().key).all()
+
+
+def test_train_seeds(runs, tmp_path, capsys, cli_error):
+    """train --seeds 2 (seeds 0 and 1; seed 0 is the module runs' condition, whose programs are
+    compiled already): one run folder per seed with its own learner and model
+    error seed; the rows of seeds.json are the σ = 0 evaluation of each run (evaluate_run
+    again), and the summary is their mean and sd; bad counts are refused."""
+    from enac_jax import cli
+    out = tmp_path / "s"
+    sets = [a for o in OVR + ["train.updates=1"] for a in ("--set", o)]
+    assert cli.main(["train", "--config", "quick", "--seeds", "2", "--first-seed", "0",
+                     "--out", str(out), "--no-progress", *sets]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    data = json.loads((out / "seeds.json").read_text())
+    assert data["summary"] == summary and summary["seeds"] == [0, 1] and summary["n"] == 2
+    for row in data["runs"]:
+        cfg_k, tr, ts = train.load_run(out / f"seed-{row['seed']}")
+        assert cfg_k.train.seed == cfg_k.model_error.seed == row["seed"]
+        ev = evaluate_run(cfg_k, tr, ts, heldout_model=False)
+        np.testing.assert_allclose(row["learned_mm"], ev["zmp_rms_mm"], rtol=1e-6)
+        np.testing.assert_allclose(row["ctc_mm"], ev["ctc_only"]["zmp_rms_mm"], rtol=1e-6)
+        np.testing.assert_allclose(row["ratio"], row["learned_mm"] / row["ctc_mm"], rtol=1e-12)
+    ctc = [r["ctc_mm"] for r in data["runs"]]
+    assert ctc[0] != ctc[1]                     # two estimated models, two CTC errors
+    ratio = np.array([r["ratio"] for r in data["runs"]])
+    np.testing.assert_allclose(summary["ratio_mean"], ratio.mean(), rtol=1e-12)
+    np.testing.assert_allclose(summary["ratio_sd"], ratio.std(ddof=1), rtol=1e-12)
+    assert summary["at_target"] == int(np.sum(ratio <= 0.5))
+    assert "--seeds" in cli_error("train", "--seeds", "0")
+    assert "--first-seed" in cli_error("train", "--seeds", "2", "--first-seed", "-1")
