@@ -18,7 +18,7 @@ import math
 import typing
 from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import yaml
 
@@ -45,7 +45,8 @@ class ModelConfig:
     # package folder: the default is the packaged model (enac_jax/models/mexone/scene.xml).
     path: str = "models/mexone/scene.xml"
     # The six compensation joints of §3.2 ("ankle, knee and hip joints"): the sagittal
-    # joints of both legs, where a torque moves the ZMP along x most directly.
+    # joints of both legs, where a torque moves the ZMP along x most directly. Any number of
+    # actuated joints with actor.layout full (one output each); the paper layout needs these six.
     compensation_joints: tuple[str, ...] = (
         "right_hip_pitch", "right_knee", "right_ankle_pitch",
         "left_hip_pitch", "left_knee", "left_ankle_pitch",
@@ -501,10 +502,14 @@ def _cross_checks(cfg: Config) -> None:
         raise ConfigError("reward.x_small: breakpoints must satisfy x_small <= x_medium <= x_huge")
     if not (r.y_small <= r.y_medium <= r.y_huge):
         raise ConfigError("reward.y_small: breakpoints must satisfy y_small <= y_medium <= y_huge")
-    if len(cfg.model.compensation_joints) != 6:
-        raise ConfigError("model.compensation_joints: expected exactly 6 joint names")
-    if len(set(cfg.model.compensation_joints)) != 6:
+    comp = cfg.model.compensation_joints
+    if not comp:
+        raise ConfigError("model.compensation_joints: expected at least one joint name")
+    if len(set(comp)) != len(comp):
         raise ConfigError("model.compensation_joints: names must be distinct")
+    if cfg.actor.layout == "paper" and len(comp) != 6:
+        raise ConfigError(f"model.compensation_joints: actor.layout paper maps its two synergies "
+                          f"onto exactly 6 joints, got {len(comp)}")
     learners = typing.get_args(typing.get_type_hints(TrainConfig)["learner"])
     for i, name in enumerate(cfg.compare.learners):
         if name not in learners:

@@ -350,7 +350,7 @@ class Episode:
         return (self.params if params is None else params).hat.to_mujoco(self.mj_model)
 
     def mirror_perm(self):
-        """Index permutation of the six compensation torques swapping right_* and left_*."""
+        """Index permutation of the compensation torques swapping right_* and left_*."""
         names = list(self.spec.comp_names)
         swap = lambda n: ("left_" + n[6:] if n.startswith("right_") else
                           "right_" + n[5:] if n.startswith("left_") else n)
@@ -429,7 +429,7 @@ class Episode:
         return (zb < c.min_base_height) | (tilt > c.max_tilt) | (low < c.min_body_height)
 
     def step(self, params: EnvParams, s: EnvState, u, reward_fn: Callable):
-        """One control step. u: (6,) compensation torques on the compensation joints."""
+        """One control step. u: (n,) compensation torques on the n compensation joints."""
         mx, sp, p, cc = self.mx, self.spec, params, self.cfg.controller
         k = jnp.minimum(s.k, self.horizon - 1)
         if self.warp:     # Warp exposes the position stages; the velocity stage is ours
@@ -576,6 +576,7 @@ class Episode:
         keys = jax.random.split(k_run, self.horizon)
 
         hold = max(1, int(self.cfg.policy.action_hold))
+        n_comp = len(self.spec.comp_index)
         act = self.policy(actor_apply) if actor_apply is not None else None
 
         def body(carry, xs):
@@ -584,7 +585,7 @@ class Episode:
             sigma = jnp.zeros((), jnp.float32)
             decide = (s.k % hold) == 0          # the compensator acts every `hold` control steps
             if mode == "ctc":
-                u = jnp.zeros(6, jnp.float32)
+                u = jnp.zeros(n_comp, jnp.float32)
                 g = psi0
             else:
                 x = s.dzmp
@@ -595,7 +596,7 @@ class Episode:
                     g = psi0
                 else:
                     sigma = sigma_fn(s.r)
-                    eps = jax.random.normal(kk, (6,), jnp.float32)
+                    eps = jax.random.normal(kk, (n_comp,), jnp.float32)
                     noise = eps if explore is None else explore * eps
                     u_new, g = score_fn(lambda th, x: act(params, th, x, s.k), theta, x, sigma,
                                         eps, noise)
@@ -614,7 +615,7 @@ class Episode:
             return (s, psi, R, st, disc * gamma, u), rec
 
         init = (s0, psi0, jnp.zeros((), jnp.float32), zero_stats(jnp.float32),
-                jnp.ones((), jnp.float32), jnp.zeros(6, jnp.float32))
+                jnp.ones((), jnp.float32), jnp.zeros(n_comp, jnp.float32))
         (s, psi, R, st, _, _), traj = jax.lax.scan(body, init, keys)
         return psi, R, st, s.fell, traj
 

@@ -32,7 +32,7 @@ class RobotSpec:
     torque_limit: np.ndarray              # (nu,) N·m
     groups: tuple[str, ...]               # (nu,) legs | waist | arms | head | hands
     comp_names: tuple[str, ...]
-    comp_index: np.ndarray                # (6,) indices into the actuator vector
+    comp_index: np.ndarray                # (n,) indices into the actuator vector
     leg_index: np.ndarray                 # (2, 6) actuator indices of each leg, FEET order
     base_body: int
     foot_bodies: np.ndarray               # (2,)

@@ -84,7 +84,8 @@ def hyper(cfg: Config) -> Hyper:
 
 
 def build_actor(cfg: Config):
-    """The policy mean of ``cfg.actor``: ``(module, theta0, unravel, apply)``, apply(θ, x) -> (6,).
+    """The policy mean of ``cfg.actor``: ``(module, theta0, unravel, apply)``, apply(θ, x) -> (n,)
+    with n = len(model.compensation_joints) (6 by default; layout "paper" needs 6).
 
     ``actor.kind`` "fuzzy": the paper's fuzzy ACTOR (:func:`fuzzy.actor_init`, layout "full" 170
     or "paper" 62 parameters).  "rbf": the normalised Gaussian RBF network
@@ -96,12 +97,15 @@ def build_actor(cfg: Config):
     a = cfg.actor
     key = jax.random.PRNGKey(cfg.train.seed)
     kw = dict(input_scale=(a.input_scale_x, a.input_scale_y), torque_scale=a.torque_scale)
+    n_comp = len(cfg.model.compensation_joints)
     if a.kind == "fuzzy":
+        if a.layout == "full":
+            kw["n_out"] = n_comp
         module, params0 = fuzzy.actor_init(key, layout=a.layout, **kw)
         theta0, unravel = fuzzy.flatten_params(params0)
         return module, theta0, unravel, fuzzy.make_apply_fn(module, unravel)
     from ..learn.baselines.rbf import rbf_init
-    n_out = 6 if a.layout == "full" else len(fuzzy.DEFAULT_SYNERGY[0])
+    n_out = n_comp if a.layout == "full" else len(fuzzy.DEFAULT_SYNERGY[0])
     module, params0 = rbf_init(key, n_out=n_out, **kw)
     theta0, unravel = fuzzy.flatten_params(params0)
     if a.layout == "full":
