@@ -291,6 +291,10 @@ class EnacConfig:
     # whereas per-decision noise spreads R over 198 action dimensions the 62 of ψ cannot explain
     exploration: Literal["action", "parameter"] = "action"
     param_sigma: float = f(0.05, lo=0.0, lo_open=True)  # std of δ per θ entry (exploration parameter)
+    # exploration "parameter" with per-rollout conditions (model_error.per_rollout, init.mode
+    # random): the rollouts of one update share one drawn condition (common random numbers), so
+    # their returns differ by δ alone; a new condition every update
+    common_condition: bool = False
     # exploration "parameter": after an actor step the kept statistics are re-centred at the new θ
     # (ψ_i → ψ_i − Δθ / param_sigma², exact: the critic is a linear model of R in θ + δ, so
     # episodes of earlier θ stay valid samples of it without importance weights)
@@ -526,6 +530,9 @@ def _cross_checks(cfg: Config) -> None:
                           "enac.batch_size >= 2")
     if cfg.enac.exploration == "parameter" and cfg.train.learner != "enac":
         raise ConfigError("enac.exploration: 'parameter' needs train.learner enac")
+    if cfg.enac.common_condition and cfg.enac.exploration != "parameter":
+        raise ConfigError("enac.common_condition: needs enac.exploration parameter (with the "
+                          "SAM's noise the rollouts of one key would be the same episode)")
     if cfg.enac.recenter and cfg.enac.exploration != "parameter":
         raise ConfigError("enac.recenter: needs enac.exploration parameter (episodes of action "
                           "noise are not samples of a linear model in θ)")

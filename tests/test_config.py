@@ -93,6 +93,13 @@ def test_dotted_override_and_types():
     ({"enac": {"mode": "parallel"}}, "enac.mode"),
     ({"nope": {}}, "nope"),
     ({"reward": {"x_small": 0.05}}, "reward.x_small"),
+    ({"model": {"compensation_joints": []}}, "model.compensation_joints"),
+    ({"model": {"compensation_joints": ["a", "a"]}}, "model.compensation_joints"),
+    ({"actor": {"layout": "paper"}, "model": {"compensation_joints": ["a", "b"]}},
+     "model.compensation_joints"),
+    ({"enac": {"common_condition": True}}, "enac.common_condition"),
+    ({"sim": {"impl": "cuda"}}, "sim.impl"),
+    ({"sim": {"jacobian": "banded"}}, "sim.jacobian"),
 ])
 def test_errors_name_the_key(data, key):
     with pytest.raises(config.ConfigError) as e:
@@ -163,3 +170,19 @@ def test_sim_solver_options_reach_mujoco_and_mjx():
     assert int(ep.mx.opt.disableflags) & int(mujoco.mjtDisableBit.mjDSBL_WARMSTART)
     with pytest.raises(config.ConfigError, match=r"^sim\.solver"):
         config.load("quick", ["sim.solver=pgs"])
+    ms = Episode(config.load("quick", ["sim.jacobian=sparse"])).mj_model
+    assert ms.opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
+    assert m0.opt.jacobian == mujoco.mjtJacobian.mjJAC_AUTO
+
+
+def test_compensation_joints_set_the_actor_outputs():
+    """Ten compensation joints with layout full: ten ACTOR outputs and 20 + 25·10 parameters."""
+    import jax.numpy as jnp
+
+    from enac_jax.run.trainer import build_actor
+    legs = [f"{s}_{j}" for s in ("right", "left")
+            for j in ("hip_roll", "hip_pitch", "knee", "ankle_pitch", "ankle_roll")]
+    cfg = config.load("quick", [f"model.compensation_joints=[{','.join(legs)}]"])
+    _, theta0, _, apply = build_actor(cfg)
+    assert theta0.shape == (270,)
+    assert apply(theta0 + 0.1, jnp.asarray([0.01, -0.005])).shape == (10,)

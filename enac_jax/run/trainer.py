@@ -311,7 +311,9 @@ class Trainer:
                 params = self.ep.params
                 fn = lambda th, k: self.ep.rollout(params, k, reward_fn, self.apply, th, sigma_fn,
                                                    mode="mean", gamma=hp.gamma)
-                _, R, st, fell, _ = jax.vmap(fn)(ls0.theta + delta, jax.random.split(k_run, n))
+                keys = (jnp.broadcast_to(k_run, (n,) + k_run.shape) if e.common_condition
+                        else jax.random.split(k_run, n))
+                _, R, st, fell, _ = jax.vmap(fn)(ls0.theta + delta, keys)
                 psi = delta / sig_p ** 2       # ∇θ log N(θ + δ; θ, σ_p² I)
                 finite = jnp.all(jnp.isfinite(psi), axis=1) & jnp.isfinite(R)
             elif L.kind == "action":
