@@ -530,6 +530,9 @@ def _cross_checks(cfg: Config) -> None:
                           "enac.batch_size >= 2")
     if cfg.enac.exploration == "parameter" and cfg.train.learner != "enac":
         raise ConfigError("enac.exploration: 'parameter' needs train.learner enac")
+    if cfg.sim.impl == "warp" and cfg.enac.batch_size > cfg.sim.warp_worlds:
+        raise ConfigError(f"sim.warp_worlds: {cfg.sim.warp_worlds} is fewer than the "
+                          f"enac.batch_size {cfg.enac.batch_size} episodes of one update")
     if cfg.enac.common_condition and cfg.enac.exploration != "parameter":
         raise ConfigError("enac.common_condition: needs enac.exploration parameter (with the "
                           "SAM's noise the rollouts of one key would be the same episode)")

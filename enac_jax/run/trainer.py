@@ -150,7 +150,6 @@ class Trainer:
         self.reward_fn, self.sigma_fn = self.reward_sigma(self.hp)
         e = cfg.enac
         self.batch = 1 if e.mode == "sequential" else e.batch_size
-        self.ep.check_worlds(max(self.batch, 1), "a training update")
         self.mesh = distributed.make_mesh()    # every device of every process, axis "batch"
         if e.mode != "sequential":
             distributed.check_batch(self.batch, self.mesh, "enac.batch_size")
