@@ -69,9 +69,13 @@ def _warp_cache(xla_dir: Path | None) -> str | None:
     ``xla_dir`` is None), unless ``WARP_CACHE_PATH`` is set already; Warp reads it when it
     starts, at the first Warp model. Returns the directory in use."""
     if "WARP_CACHE_PATH" not in os.environ:
-        if xla_dir is None:
+        if xla_dir is None:          # removed when the process ends: a cold run keeps nothing
+            import atexit
+            import shutil
             import tempfile
-            os.environ["WARP_CACHE_PATH"] = tempfile.mkdtemp(prefix="enac-jax-warp-")
+            d = tempfile.mkdtemp(prefix="enac-jax-warp-")
+            atexit.register(shutil.rmtree, d, ignore_errors=True)
+            os.environ["WARP_CACHE_PATH"] = d
         else:
             os.environ["WARP_CACHE_PATH"] = str(xla_dir.with_name(xla_dir.name + "-warp"))
     return os.environ["WARP_CACHE_PATH"]
