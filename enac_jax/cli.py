@@ -27,8 +27,9 @@ def _parser():
     t.add_argument("--init-from", default=None, metavar="DIR", help="start from another run's θ")
     t.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
     t.add_argument("--seeds", default=None, metavar="N", help="N runs, seeds K..K+N-1 "
-                   "(train.seed = model_error.seed), into OUT/seed-K…, their summary in "
-                   "OUT/seeds.json and on stdout (mean ± sd of learned / CTC alone)")
+                   "(train.seed = model_error.seed), into OUT/seed-K… (default OUT: "
+                   "runs/<config name>-seeds), their summary in OUT/seeds.json and on stdout "
+                   "(mean ± sd of learned / CTC alone)")
     t.add_argument("--first-seed", default="0", metavar="K", help="the first seed of --seeds "
                    "(default 0)")
     t.add_argument("--no-progress", action="store_true")
@@ -210,6 +211,7 @@ def _dispatch(args) -> int:
         cfg = _load_cfg(name, args.overrides)
         out = Path(args.out) if args.out else Path("runs") / Path(name).stem
         if args.seeds is not None:
+            out = Path(args.out) if args.out else Path("runs") / f"{Path(name).stem}-seeds"
             from .config import ConfigError
             from .run.seeds import train_seeds
             n, k = _count("--seeds", args.seeds, 1), _count("--first-seed", args.first_seed, 0)
