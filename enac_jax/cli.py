@@ -169,18 +169,6 @@ def main(argv=None) -> int:
         return 130
 
 
-def _count(flag: str, text: str, lo: int) -> int:
-    """An integer command-line value ≥ ``lo``, or a ConfigError naming ``flag``."""
-    from .config import ConfigError
-    try:
-        v = int(text)
-    except ValueError:
-        raise ConfigError(f"{flag}: expected an integer, got {text!r}") from None
-    if v < lo:
-        raise ConfigError(f"{flag}: must be >= {lo}, got {v}")
-    return v
-
-
 def _load_cfg(path, overrides):
     from .config import load
     cfg = load(path, overrides)
@@ -213,8 +201,10 @@ def _dispatch(args) -> int:
         if args.seeds is not None:
             out = Path(args.out) if args.out else Path("runs") / f"{Path(name).stem}-seeds"
             from .config import ConfigError
+            from .run.files import parse_number
             from .run.seeds import train_seeds
-            n, k = _count("--seeds", args.seeds, 1), _count("--first-seed", args.first_seed, 0)
+            n = parse_number("--seeds", args.seeds, 1, 100_000, True)
+            k = parse_number("--first-seed", args.first_seed, 0, 2 ** 31 - 1 - n, True)
             if args.init_from:
                 raise ConfigError("--seeds: not with --init-from (every seed starts from θ0)")
             summary = train_seeds(name, args.overrides, out, list(range(k, k + n)),

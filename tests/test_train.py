@@ -101,9 +101,8 @@ def test_program_key_shares_only_what_the_loop_reads(runs):
 
 
 def test_train_seeds(runs, tmp_path, capsys, cli_error):
-    """train --seeds 2 (seeds 0 and 1; seed 0 is the module runs' condition, whose programs are
-    compiled already): one run folder per seed with its own learner and model
-    error seed; the rows of seeds.json are the σ = 0 evaluation of each run (evaluate_run
+    """train --seeds 2 (seeds 0 and 1, the module runs' settings, so their programs are compiled
+    already): one run folder per seed with its own learner and model error seed; the rows of seeds.json are the σ = 0 evaluation of each run (evaluate_run
     again), and the summary is their mean and sd; bad counts are refused."""
     from enac_jax import cli
     out = tmp_path / "s"

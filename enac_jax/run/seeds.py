@@ -8,9 +8,10 @@ CTC alone on that run's training condition, their ratio and the falls, then the 
 the seeds and how many reach the target (ratio ≤ 0.5). It is rewritten after every seed, so an
 interrupted loop keeps the seeds it finished.
 
-The runs are a loop on purpose: each seed's condition is a constant of its compiled update (as
-in ``enac-jax train``), so every seed compiles once; on one GPU ``enac-jax compare --learners
-enac --vmap-seeds`` runs the seeds as one vmapped program instead (curves, no run folders).
+The runs are a loop, one run folder each: the condition (the seed's estimated model) is an
+argument of the compiled programs, not a constant, so the seeds after the first reuse its
+programs. On one GPU ``enac-jax compare --learners enac --vmap-seeds`` runs the seeds as one
+vmapped program instead (curves, no run folders).
 """
 from __future__ import annotations
 
