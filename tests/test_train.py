@@ -1,6 +1,8 @@
 """Training runs: metrics, checkpoints, resume to the same result, init-from, eval and plots."""
+import dataclasses
 import json
 
+import jax
 import numpy as np
 import pytest
 
@@ -89,15 +91,29 @@ def test_program_key_shares_only_what_the_loop_reads(runs):
     from enac_jax.run.trainer import Trainer, program_key
     cfg = runs[0]
     key = program_key(cfg)
-    for o in ("train.seed=3", "train.updates=7", "train.checkpoint_every=4", "compare.seeds=2"):
+    for o in ("train.seed=3", "train.updates=7", "train.checkpoint_every=4", "compare.seeds=2",
+              "model_error.seed=3", "model_error.mass_rel=0.2"):
         assert program_key(config.load("quick", OVR + [o])) == key, o
-    for o in ("gait.speed=0.5", "enac.batch_size=4", "enac.eps_kl=1.0", "model_error.seed=3",
+    for o in ("gait.speed=0.5", "enac.batch_size=4", "enac.eps_kl=1.0", "model_error.per_rollout=true",
               "init.seed=2", "train.learner=pi2", "train.probe=true", "push.duration=0.1",
               "sim.solver_iterations=3", "reward.good=-0.4"):
         assert program_key(config.load("quick", OVR + [o])) != key, o
     a, b = Trainer(cfg), Trainer(config.load("quick", OVR + ["train.seed=5"]))
     assert a.ep is b.ep and a.update is b.update
     assert not (a.init_state().key == b.init_state().key).all()
+    # another model error: the same compiled update, run on that config's estimated model
+    from enac_jax.biped import controller as ctl
+    me = dataclasses.replace(cfg.model_error, seed=1)
+    c = Trainer(config.load("quick", OVR + ["model_error.seed=1"]))
+    assert c.update.program is a.update.program and c.ep.mx is a.ep.mx and c.ep.cfg.model_error == me
+    own = ctl.estimated_inertia(a.ep.mj_model, me.mass_rel, me.com_rel, me.inertia_rel, seed=1)
+    for x, y in zip(jax.tree_util.tree_leaves(c.ep.params.hat), jax.tree_util.tree_leaves(own)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert a.ep.params is Trainer(cfg).ep.params              # the first config's untouched
+    ts = a.init_state()
+    (_, ma), (_, mc), (_, ma2) = (jax.device_get(t.update(ts)) for t in (a, c, Trainer(cfg)))
+    assert ma["zmp_rms_mm"] != mc["zmp_rms_mm"]
+    assert all(np.array_equal(ma[k], ma2[k]) for k in ma)
 
 
 def test_train_seeds(runs, tmp_path, capsys, cli_error):

@@ -13,6 +13,7 @@ statistics accumulated across episodes. The loop around it is :mod:`enac_jax.run
 from __future__ import annotations
 
 import collections
+import copy
 import dataclasses
 
 import jax
@@ -22,7 +23,7 @@ from flax import struct
 
 from .. import distributed
 from ..biped.episode import Episode, EpisodeStats
-from ..config import CompareConfig, Config
+from ..config import CompareConfig, Config, ModelErrorConfig
 from ..learn import enac as _enac, fuzzy, policy
 from ..learn.baselines import get_learner
 
@@ -119,8 +120,10 @@ def build_actor(cfg: Config):
 
 # The Episode and the jitted programs of the Trainers of this process, by program_key: a second
 # Trainer of a config that differs only in what the loop reads (train.updates, train.seed,
-# train.checkpoint_every, compare.*) shares them, so resume, --init-from, eval after train or a
-# notebook re-run neither re-builds the episode nor re-traces the update (about 25 s on a CPU).
+# train.checkpoint_every, compare.*) or in the model error it draws (model_error.seed, the
+# relative errors: values of the condition, arguments of every program) shares them, so resume,
+# --init-from, eval after train, the seeds of train --seeds or a notebook re-run neither re-build
+# the episode nor re-compile the update (about 70 s on a 2-core CPU).
 _PROGRAMS: "collections.OrderedDict[tuple, tuple]" = collections.OrderedDict()
 _PROGRAMS_MAX = 8
 
@@ -128,9 +131,11 @@ _PROGRAMS_MAX = 8
 def program_key(cfg: Config) -> tuple:
     """What fixes a Trainer's episode and its compiled programs: the config less the keys only
     the loop and the studies read (θ0 and the first key come from ``train.seed`` as values),
-    and the devices of the mesh."""
+    less the model error's values (the estimated model is an array of the condition; only
+    ``model_error.per_rollout`` changes the program), and the devices of the mesh."""
     t = dataclasses.replace(cfg.train, updates=1, seed=0, checkpoint_every=1)
-    base = dataclasses.replace(cfg, train=t, compare=CompareConfig())
+    me = ModelErrorConfig(per_rollout=cfg.model_error.per_rollout)
+    base = dataclasses.replace(cfg, train=t, compare=CompareConfig(), model_error=me)
     return base, tuple((d.process_index, d.id) for d in jax.devices())
 
 
@@ -143,6 +148,12 @@ class Trainer:
         if shared is not None:
             _PROGRAMS.move_to_end(key)
             episode = shared[0]
+            if episode.cfg.model_error != cfg.model_error:
+                # the shared episode's programs with this config's condition (its estimated
+                # model): a shallow copy whose params (and cfg) are this config's
+                params = episode.condition(model_error=cfg.model_error)
+                episode = copy.copy(episode)
+                episode.cfg, episode.params = cfg, params
         self.ep = episode if episode is not None else Episode(cfg)
         self.module, self.theta0, self.unravel, self.apply = build_actor(cfg)
         self.K = int(self.theta0.shape[0])
@@ -157,8 +168,12 @@ class Trainer:
         self.learner_cfg = learner_config(cfg, self.batch)
         if shared is not None:
             self.update, ev = shared[1:]
+            if self.update.params is not self.ep.params:
+                self.update = _Bound(self.update.program, self.ep.params)
         else:
-            self.update = distributed.on_mesh(jax.jit(self.make_update()), self.mesh)
+            # the condition an argument of the compiled update, not a constant of it
+            program = distributed.on_mesh(jax.jit(self.make_update()), self.mesh)
+            self.update = _Bound(program, self.ep.params)
             # array arguments replicated over the mesh before the call: a fresh state (single-device
             # arrays) and the outputs of an update (on the mesh) then hit the same compiled program
             # the mode ('mean' or 'ctc') a traced flag: one compiled program for both
@@ -282,9 +297,11 @@ class Trainer:
         return distributed.batch_map(fn, mesh, keys, explore, replicated=(theta, params, hp))
 
     def make_update(self, mesh=None):
-        """The update of this learner: a pure function ``update(state) -> (state, metrics)``
-        (the rollout keys come from ``state.key``), its rollouts sharded over ``mesh`` (default
-        ``self.mesh``; a sweep passes its ``("seeds", "batch")`` mesh). A batch whose fall fraction exceeds
+        """The update of this learner: a pure function ``update(state, params=None) -> (state,
+        metrics)`` (the rollout keys come from ``state.key``; ``params`` the condition, default
+        ``ep.params``), its rollouts sharded over ``mesh`` (default ``self.mesh``; a sweep passes
+        its ``("seeds", "batch")`` mesh). ``Trainer.update(state)`` is its jitted form with the
+        condition passed as an argument. A batch whose fall fraction exceeds
         ``enac.max_fall_fraction`` is skipped: θ and the learner's state are kept, the key and
         the counter advance."""
         L, n = self.learner, self.batch
@@ -296,7 +313,8 @@ class Trainer:
         enac_direct = L.name == "enac" and (param_explore or e.ridge_rel > 0 or e.min_episodes > 0
                                             or e.eps_kl_decay < 1.0)
 
-        def update(ts: TrainState):
+        def update(ts: TrainState, params=None):
+            params = self.ep.params if params is None else params
             hp = ts.hp
             key, k_roll, k_samp = jax.random.split(ts.key, 3)
             ls0 = ts.lstate if L.with_numbers is None else L.with_numbers(ts.lstate, hp)
@@ -307,7 +325,6 @@ class Trainer:
                 if probe:      # rollout 0 runs θ itself
                     delta = jnp.where(learn[:, None], delta, 0.0)
                 reward_fn, sigma_fn = self.reward_sigma(hp)
-                params = self.ep.params
                 fn = lambda th, k: self.ep.rollout(params, k, reward_fn, self.apply, th, sigma_fn,
                                                    mode="mean", gamma=hp.gamma)
                 keys = (jnp.broadcast_to(k_run, (n,) + k_run.shape) if e.common_condition
@@ -318,13 +335,12 @@ class Trainer:
             elif L.kind == "action":
                 explore = learn.astype(jnp.float32) if probe else None
                 psi, R, st, fell, _ = self.rollouts(ls0.theta, k_roll, n, explore=explore, hp=hp,
-                                                    mesh=mesh)
+                                                    params=params, mesh=mesh)
                 finite = jnp.all(jnp.isfinite(psi), axis=1) & jnp.isfinite(R)
             else:
                 thetas = L.sample(ls0, k_samp, n)
                 keys = jax.random.split(k_roll, n)
                 reward_fn, sigma_fn = self.reward_sigma(hp)
-                params = self.ep.params
                 fn = lambda th, k: self.ep.rollout(params, k, reward_fn, self.apply, th, sigma_fn,
                                                    mode="mean", gamma=hp.gamma)
                 psi, R, st, fell, _ = jax.vmap(fn)(thetas, keys)
@@ -385,6 +401,20 @@ class Trainer:
                                                    params=params, hp=hp, mesh=mesh)
             return st, fell, traj
         return evaluate
+
+
+class _Bound:
+    """``update(state)``: the jitted ``program(state, params)`` with this Trainer's condition;
+    ``.lower(state)`` lowers it with the same arguments."""
+
+    def __init__(self, program, params):
+        self.program, self.params = program, params
+
+    def __call__(self, ts):
+        return self.program(ts, self.params)
+
+    def lower(self, ts):
+        return self.program.lower(ts, self.params)
 
 
 def _ctc_flag(mode) -> np.ndarray:
