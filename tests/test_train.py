@@ -143,3 +143,5 @@ def test_train_seeds(runs, tmp_path, capsys, cli_error):
     assert summary["at_target"] == int(np.sum(ratio <= 0.5))
     assert "--seeds" in cli_error("train", "--seeds", "0")
     assert "--first-seed" in cli_error("train", "--seeds", "2", "--first-seed", "-1")
+    assert cli_error("train", "--seeds", "2", "--first-seed", "2147483646").endswith(
+        "must be in 0..2147483645")             # integer bounds printed as integers

@@ -78,7 +78,8 @@ def parse_number(flag: str, text, lo: float, hi: float, integer: bool = False):
         raise ConfigError(f"{flag} {text!r}: expected {'an integer' if integer else 'a number'}") \
             from None
     if not (lo <= v <= hi):
-        raise ConfigError(f"{flag} {text}: must be in {lo:g}..{hi:g}")
+        fmt = (lambda x: str(int(x))) if integer else (lambda x: f"{x:g}")
+        raise ConfigError(f"{flag} {text}: must be in {fmt(lo)}..{fmt(hi)}")
     return v
 
 
