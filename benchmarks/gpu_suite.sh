@@ -16,7 +16,9 @@
 #               -> profile.json, profile.log (the traces stay in $TMPDIR/enac-jax-profile)
 #   learning    benchmarks/learning.py --max-updates 6, twice on one persistent compile cache:
 #               cold (the cache emptied first), then warm: time and rollouts until the σ = 0 RMS
-#               ZMP error is half CTC alone's -> learning_cold.json/.log, learning_warm.json/.log
+#               ZMP error is half CTC alone's -> learning_cold.json/.log, learning_warm.json/.log;
+#               with LEARN_TRACED=1 also the same pair with --no-exported (the update traced in
+#               every process, on a cache of its own) -> learning_traced_{cold,warm}.json/.log
 #   solvers     (not in the default) per MJX solver setting of $SOLVERS (";"-separated sets of
 #               --set overrides, "-" the config as it is; default: as is, sim.warmstart=false,
 #               sim.ls_iterations=2, sim.ls_iterations=1): bare/full env-steps/s at 16384 and CTC
@@ -103,13 +105,20 @@ for s in "${STEPS[@]}"; do
         && cp "$TMP/enac-jax-profile/profile.json" "$DIR/profile.json" \
         && grep -E 'env-steps/s' "$DIR/profile.log" ;;
     learning)
-      cache="$TMP/enac-jax-suite-cache"
-      rm -rf "$cache" "$cache-warp"
-      for run in cold warm; do
-        step "learning $run" "$DIR/learning_$run.log" "$PY" benchmarks/learning.py \
-          --config "$CONFIG" "${SETS[@]}" --max-updates 6 --cache "$cache" --out "$DIR/learning_$run.json" \
-          && show "$DIR/learning_$run.json" ctc_rms_mm target_mm updates_to_target \
-               rollouts_to_target first_update_s update_s_median_warm time_to_target_s
+      # exported update (enac_jax.run.programs, the default), then with LEARN_TRACED=1 the
+      # baseline that traces the update in every process (--no-exported), each on its own cache
+      variants=(exported); [ "${LEARN_TRACED:-0}" = 1 ] && variants+=(traced)
+      for v in "${variants[@]}"; do
+        cache="$TMP/enac-jax-suite-cache-$v"; tag=""; flag=()
+        [ $v = traced ] && { tag="traced_"; flag=(--no-exported); }
+        rm -rf "$cache" "$cache-warp" "$cache-programs"
+        for run in cold warm; do
+          step "learning $v $run" "$DIR/learning_$tag$run.log" "$PY" benchmarks/learning.py \
+            --config "$CONFIG" "${SETS[@]}" "${flag[@]}" --max-updates 6 --cache "$cache" \
+            --out "$DIR/learning_$tag$run.json" \
+            && show "$DIR/learning_$tag$run.json" ctc_rms_mm target_mm updates_to_target \
+                 rollouts_to_target first_update_s update_s_median_warm time_to_target_s
+        done
       done ;;
     solvers)
       # one MJX solver setting per SOLVERS item (";"-separated, each a space-separated list of

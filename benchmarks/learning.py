@@ -44,6 +44,9 @@ def parse_args(argv=None):
     p.add_argument("--out", default=None)
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="persistent compile cache (default none: the cold time, compile included)")
+    p.add_argument("--no-exported", action="store_true",
+                   help="trace the update in every process (no exported program beside the "
+                        "cache: enac_jax.run.programs), the baseline of a warm run")
     a = p.parse_args(argv)
     if not 0 < a.target_frac < 1:
         p.error("--target-frac: must be in (0, 1)")
@@ -65,6 +68,8 @@ def main(argv=None) -> int:
     # the compile cache only where asked for (cold compile times by default)
     from enac_jax.runtime import configure
     configure(cache=a.cache or False)
+    from enac_jax.run import programs
+    programs.ENABLED = not a.no_exported
     import jax
     import numpy as np
 
@@ -98,6 +103,7 @@ def main(argv=None) -> int:
                device_count=jax.device_count(), platform=jax.default_backend(),
                host=platform.node(), jax=jax.__version__, date=time.strftime("%Y-%m-%dT%H:%M:%S"),
                xla_flags=os.environ.get("XLA_FLAGS", ""), cache=a.cache,
+               exported=programs.folder() is not None,
                batch=tr.batch, K=tr.K, horizon=tr.ep.horizon, learner=cfg.train.learner,
                import_s=round(tc - T_IMPORT, 2), ctc_s=round(t_ctc, 2), setup_s=round(t_setup, 2),
                ctc_rms_mm=ctc, ctc_fell=ctc_fell, target_frac=a.target_frac, target_mm=target,
@@ -123,9 +129,10 @@ def main(argv=None) -> int:
             res.update(reached=True, time_to_target_s=row["elapsed_s"],
                        rollouts_to_target=row["rollouts"], updates_to_target=u)
             break
-    # one episode at batch 1 (compiled once here, outside the measured time-to-target)
-    one = lambda: jax.block_until_ready(tr.evaluate(ts.theta, k0, mode="stochastic", record=False,
-                                                     n=1, params=nominal))
+    # one SAM episode at batch 1, as the sequential loop runs it (compiled once here, outside
+    # the measured time-to-target)
+    single = jax.jit(lambda th, k, p: tr.rollouts(th, k, 1, params=p))
+    one = lambda: jax.block_until_ready(single(ts.theta, k0, nominal))
     one()
     times = []
     for _ in range(3):

@@ -15,6 +15,7 @@ from __future__ import annotations
 import collections
 import copy
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -166,14 +167,20 @@ class Trainer:
             distributed.check_batch(self.batch, self.mesh, "enac.batch_size")
         self.learner = get_learner(cfg.train.learner)
         self.learner_cfg = learner_config(cfg, self.batch)
+        one_device = key is not None and self.mesh.devices.size == 1
         if shared is not None:
             self.update, ev = shared[1:]
             if self.update.params is not self.ep.params:
-                self.update = _Bound(self.update.program, self.ep.params)
+                b = self.update
+                self.update = _Bound(b.program, self.ep.params, b.key, b.model, b.sharding)
         else:
             # the condition an argument of the compiled update, not a constant of it
             program = distributed.on_mesh(jax.jit(self.make_update()), self.mesh)
-            self.update = _Bound(program, self.ep.params)
+            ep = self.ep
+            self.update = _Bound(program, self.ep.params, key if one_device else None,
+                                 functools.lru_cache(maxsize=1)(
+                                     lambda: programs_model_digest(ep.mj_model)),
+                                 distributed.replicated_sharding(self.mesh))
             # array arguments replicated over the mesh before the call: a fresh state (single-device
             # arrays) and the outputs of an update (on the mesh) then hit the same compiled program
             # the mode ('mean' or 'ctc') a traced flag: one compiled program for both
@@ -405,16 +412,35 @@ class Trainer:
 
 class _Bound:
     """``update(state)``: the jitted ``program(state, params)`` with this Trainer's condition;
-    ``.lower(state)`` lowers it with the same arguments."""
+    ``.lower(state)`` lowers it with the same arguments. With ``key`` (the program_key of a
+    one-device Trainer) the program runs through its exported form where the compilation cache
+    is on (:mod:`enac_jax.run.programs`: a warm process skips the tracing)."""
 
-    def __init__(self, program, params):
-        self.program, self.params = program, params
+    def __init__(self, program, params, key=None, model=None, sharding=None):
+        self.program, self.params, self.key, self.model = program, params, key, model
+        self.sharding = sharding
+        self._run = None
+
+    def _program(self, ts):
+        if self._run is None:
+            run = None
+            if self.key is not None:
+                from . import programs
+                run = programs.update_program(self.program.jitted, "update", self.key,
+                                              self.model(), ts, self.params, self.sharding)
+            self._run = run if run is not None else self.program
+        return self._run
 
     def __call__(self, ts):
-        return self.program(ts, self.params)
+        return self._program(ts)(ts, self.params)
 
     def lower(self, ts):
-        return self.program.lower(ts, self.params)
+        return self._program(ts).lower(ts, self.params)
+
+
+def programs_model_digest(mj_model) -> str:
+    from .programs import model_digest
+    return model_digest(mj_model)
 
 
 def _ctc_flag(mode) -> np.ndarray:
