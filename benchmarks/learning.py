@@ -71,7 +71,6 @@ def main(argv=None) -> int:
     from enac_jax.run import programs
     programs.ENABLED = not a.no_exported
     import jax
-    import numpy as np
 
     from enac_jax.config import ConfigError, load
     from enac_jax.run.loop import host_metrics
