@@ -117,7 +117,7 @@ for s in "${STEPS[@]}"; do
             --config "$CONFIG" "${SETS[@]}" "${flag[@]}" --max-updates 6 --cache "$cache" \
             --out "$DIR/learning_$tag$run.json" \
             && show "$DIR/learning_$tag$run.json" ctc_rms_mm target_mm updates_to_target \
-                 rollouts_to_target first_update_s update_s_median_warm time_to_target_s
+                 rollouts_to_target first_update_s update_s_median_warm time_to_target_s update_exported
         done
       done ;;
     solvers)

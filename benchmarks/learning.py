@@ -142,6 +142,8 @@ def main(argv=None) -> int:
     upd = [r["update_s"] for r in res["rows"][1:]] or [res["rows"][0]["update_s"]]
     res["update_s_median_warm"] = statistics.median(upd)
     res["first_update_s"] = res["rows"][0]["update_s"]
+    # whether the update ran through its exported program (false: traced, e.g. not exportable)
+    res["update_exported"] = getattr(tr.update, "_run", None) not in (None, tr.update.program)
     n = res["rollouts_to_target"] if res["reached"] else len(res["rows"]) * tr.batch
     res["sequential_estimate_s"] = n * res["single_episode_s"]
     res["complete"] = True
