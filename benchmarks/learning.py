@@ -143,7 +143,7 @@ def main(argv=None) -> int:
     res["update_s_median_warm"] = statistics.median(upd)
     res["first_update_s"] = res["rows"][0]["update_s"]
     # whether the update ran through its exported program (false: traced, e.g. not exportable)
-    res["update_exported"] = getattr(tr.update, "_run", None) not in (None, tr.update.program)
+    res["update_exported"] = tr.update.exported
     n = res["rollouts_to_target"] if res["reached"] else len(res["rows"]) * tr.batch
     res["sequential_estimate_s"] = n * res["single_episode_s"]
     res["complete"] = True

@@ -117,14 +117,13 @@ def test_program_key_shares_only_what_the_loop_reads(runs):
     # with the suite's compilation cache on, the update runs exported (enac_jax.run.programs);
     # a later process loads the file instead of tracing: the same update, bit for bit
     from enac_jax.run import programs
-    from enac_jax.run.trainer import _Bound
-    assert programs.folder() is not None and a.update._run is not a.update.program
+    assert programs.folder() is not None and a.update.exported
     assert any(programs.folder().glob("*.stablehlo"))
     programs._LOADED.clear()
     b = c.update
-    fresh = _Bound(b.program, b.params, b.key, b.model, b.sharding)
+    fresh = type(b)(b.program, b.params, b.key, b.mj_model, b.sharding)
     _, mf = jax.device_get(fresh(ts))
-    assert fresh._run is not b.program and all(np.array_equal(mc[k], mf[k]) for k in mc)
+    assert fresh.exported and all(np.array_equal(mc[k], mf[k]) for k in mc)
 
 
 def test_train_seeds(runs, tmp_path, capsys, cli_error):

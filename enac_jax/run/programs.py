@@ -38,9 +38,9 @@ _FAILED: set = set()      # digests whose export failed in this process
 def folder() -> Path | None:
     """``<compilation cache dir>-programs``, or None where the compilation cache is off, is not
     a local folder, or the process is one of several (or with ``ENABLED`` false)."""
-    d = jax.config.jax_compilation_cache_dir
     if not ENABLED:
         return None
+    d = jax.config.jax_compilation_cache_dir
     if not d or not jax.config.jax_enable_compilation_cache or "://" in str(d):
         return None
     if jax.process_count() > 1:
@@ -86,7 +86,7 @@ def digest(name: str, key, model: str, leaves) -> str:
         h.update(part.encode())
         h.update(b"\0")
     for x in leaves:
-        a = jax.typeof(x) if hasattr(jax, "typeof") else jax.core.get_aval(x)
+        a = jax.typeof(x)
         h.update(f"{a.shape}{a.dtype}{getattr(a, 'weak_type', False)};".encode())
     return h.hexdigest()[:32]
 
@@ -136,9 +136,7 @@ def _load(root: Path, d: str, ts):
     try:
         exp = export.deserialize(bytearray(f.read_bytes()))
         keys = json.loads(meta.read_text())["metrics"]
-    except FileNotFoundError:
-        return None
-    except Exception:                 # torn or foreign file: export again and replace it
+    except Exception:                 # none yet, or torn or foreign: export again and replace it
         return None
     return jax.jit(exp.call), _out_tree(ts, keys)
 

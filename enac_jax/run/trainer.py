@@ -15,7 +15,6 @@ from __future__ import annotations
 import collections
 import copy
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -171,16 +170,12 @@ class Trainer:
         if shared is not None:
             self.update, ev = shared[1:]
             if self.update.params is not self.ep.params:
-                b = self.update
-                self.update = _Bound(b.program, self.ep.params, b.key, b.model, b.sharding)
+                self.update = self.update.with_params(self.ep.params)
         else:
             # the condition an argument of the compiled update, not a constant of it
             program = distributed.on_mesh(jax.jit(self.make_update()), self.mesh)
-            ep = self.ep
             self.update = _Bound(program, self.ep.params, key if one_device else None,
-                                 functools.lru_cache(maxsize=1)(
-                                     lambda: programs_model_digest(ep.mj_model)),
-                                 distributed.replicated_sharding(self.mesh))
+                                 self.ep.mj_model, distributed.replicated_sharding(self.mesh))
             # array arguments replicated over the mesh before the call: a fresh state (single-device
             # arrays) and the outputs of an update (on the mesh) then hit the same compiled program
             # the mode ('mean' or 'ctc') a traced flag: one compiled program for both
@@ -416,10 +411,22 @@ class _Bound:
     one-device Trainer) the program runs through its exported form where the compilation cache
     is on (:mod:`enac_jax.run.programs`: a warm process skips the tracing)."""
 
-    def __init__(self, program, params, key=None, model=None, sharding=None):
-        self.program, self.params, self.key, self.model = program, params, key, model
-        self.sharding = sharding
+    def __init__(self, program, params, key=None, mj_model=None, sharding=None):
+        self.program, self.params, self.key = program, params, key
+        self.mj_model, self.sharding = mj_model, sharding
         self._run = None
+
+    def with_params(self, params) -> "_Bound":
+        """The same program (and its exported form, which takes the condition as an argument)
+        with another condition."""
+        new = copy.copy(self)
+        new.params = params
+        return new
+
+    @property
+    def exported(self) -> bool:
+        """Whether the calls so far ran through the exported program."""
+        return self._run is not None and self._run is not self.program
 
     def _program(self, ts):
         if self._run is None:
@@ -427,7 +434,8 @@ class _Bound:
             if self.key is not None:
                 from . import programs
                 run = programs.update_program(self.program.jitted, "update", self.key,
-                                              self.model(), ts, self.params, self.sharding)
+                                              programs.model_digest(self.mj_model), ts,
+                                              self.params, self.sharding)
             self._run = run if run is not None else self.program
         return self._run
 
@@ -436,11 +444,6 @@ class _Bound:
 
     def lower(self, ts):
         return self._program(ts).lower(ts, self.params)
-
-
-def programs_model_digest(mj_model) -> str:
-    from .programs import model_digest
-    return model_digest(mj_model)
 
 
 def _ctc_flag(mode) -> np.ndarray:
