@@ -121,7 +121,7 @@ def test_program_key_shares_only_what_the_loop_reads(runs):
     assert any(programs.folder().glob("*.stablehlo"))
     programs._LOADED.clear()
     b = c.update
-    fresh = type(b)(b.program, b.params, b.key, b.mj_model, b.sharding)
+    fresh = type(b)(b.program, b.params, b.key, b.episode, b.sharding)
     _, mf = jax.device_get(fresh(ts))
     assert fresh.exported and all(np.array_equal(mc[k], mf[k]) for k in mc)
 

@@ -175,7 +175,7 @@ class Trainer:
             # the condition an argument of the compiled update, not a constant of it
             program = distributed.on_mesh(jax.jit(self.make_update()), self.mesh)
             self.update = _Bound(program, self.ep.params, key if one_device else None,
-                                 self.ep.mj_model, distributed.replicated_sharding(self.mesh))
+                                 self.ep, distributed.replicated_sharding(self.mesh))
             # array arguments replicated over the mesh before the call: a fresh state (single-device
             # arrays) and the outputs of an update (on the mesh) then hit the same compiled program
             # the mode ('mean' or 'ctc') a traced flag: one compiled program for both
@@ -411,9 +411,9 @@ class _Bound:
     one-device Trainer) the program runs through its exported form where the compilation cache
     is on (:mod:`enac_jax.run.programs`: a warm process skips the tracing)."""
 
-    def __init__(self, program, params, key=None, mj_model=None, sharding=None):
+    def __init__(self, program, params, key=None, episode=None, sharding=None):
         self.program, self.params, self.key = program, params, key
-        self.mj_model, self.sharding = mj_model, sharding
+        self.episode, self.sharding = episode, sharding     # the episode: its MuJoCo model
         self._run = None
 
     def with_params(self, params) -> "_Bound":
@@ -434,7 +434,7 @@ class _Bound:
             if self.key is not None:
                 from . import programs
                 run = programs.update_program(self.program.jitted, "update", self.key,
-                                              programs.model_digest(self.mj_model), ts,
+                                              programs.model_digest(self.episode.mj_model), ts,
                                               self.params, self.sharding)
             self._run = run if run is not None else self.program
         return self._run
