@@ -69,3 +69,39 @@ def test_enac_update_ridge_rule_gate_minimum_and_fisher():
     np.testing.assert_allclose(float(jnp.linalg.norm(res.theta)), sig * 2.0, rtol=1e-4)
     shut = enac.enac_update(theta, opt.init(theta), enac.stats_init(K), psi, R, min_n=N + 1, **kw)
     assert not bool(shut.stepped)
+
+
+def test_antithetic_critic_ignores_even_terms():
+    """Mirrored δ: the critic's slope is the fit of the odd part of the return alone (here the
+    linear term), whatever the even part (a quadratic form and a constant), as the float64
+    least squares of the same ridge rule says; independent δ do not have this property."""
+    import jax
+    K, n, sig, rho = 5, 8, 0.1, 0.3
+    d = np.asarray(enac.perturbations(jax.random.PRNGKey(0), n, (K,), sig, antithetic=True),
+                   np.float64)
+    np.testing.assert_array_equal(d[n // 2:], -d[:n // 2])
+    rng = np.random.default_rng(1)
+    g = rng.normal(size=K)
+    H = rng.normal(size=(K, K))
+
+    def critic(delta, R):
+        st = enac.stats_update(enac.stats_init(K), delta / sig ** 2, R)
+        A = np.asarray(st.A, np.float64)
+        w, _ = enac.stats_solve(st, rho * np.trace(A[:K, :K]) / K)
+        return np.asarray(w, np.float64)
+
+    def quad(delta, H):
+        return 3.0 + delta @ g + np.einsum("ni,ij,nj->n", delta, H, delta) * 50.0
+
+    w_lin, w_quad = critic(d, quad(d, 0 * H)), critic(d, quad(d, H))
+    np.testing.assert_allclose(w_quad, w_lin, rtol=1e-4, atol=1e-6)
+    # float64 reference: ridge least squares of the odd part on ψ alone
+    psi = d / sig ** 2
+    ridge = rho * np.trace(psi.T @ psi) / K
+    ref = np.linalg.solve(psi.T @ psi + ridge * np.eye(K), psi.T @ (d @ g))
+    np.testing.assert_allclose(w_lin, ref, rtol=1e-4, atol=1e-7)
+    d2 = np.asarray(enac.perturbations(jax.random.PRNGKey(0), n, (K,), sig), np.float64)
+    assert np.abs(critic(d2, quad(d2, H)) - critic(d2, quad(d2, 0 * H))).max() > 1e-3
+    with pytest.raises(config.ConfigError, match="^enac.antithetic"):
+        config.load("quick", ["enac.exploration=parameter", "enac.antithetic=true",
+                              "enac.batch_size=63"])

@@ -221,6 +221,17 @@ def enac_estimate(psi, returns, ridge=0.0, mask=None, *, rcond=None, method="nor
     raise ValueError(f"enac_estimate: method must be 'normal' or 'lstsq', got {method!r}")
 
 
+def perturbations(key, n: int, shape, sigma, dtype=None, antithetic: bool = False):
+    """The search perturbations δ ~ N(0, σ² I) of parameter-space exploration, ``(n,) + shape``.
+    ``antithetic``: n/2 draws and their mirror images, δ_{i + n/2} = −δ_i (symmetric sampling;
+    n even). Then Σ ψ_i = 0 and ψ is orthogonal to every even function of δ over the batch, so
+    the critic's least squares (with or without the ridge rule) fits the slope w to the odd part
+    of the return alone and the baseline J to its mean."""
+    m = n // 2 if antithetic else n
+    d = sigma * jax.random.normal(key, (m,) + tuple(shape), dtype or jnp.float32)
+    return jnp.concatenate([d, -d]) if antithetic else d
+
+
 def discounted_return(rewards, gamma=1.0, mask=None):
     """Eq. (8): R = Σ_{k=0}^{H} γᵏ r_k over the last axis (masked steps contribute nothing)."""
     rewards = jnp.asarray(rewards)

@@ -323,14 +323,18 @@ class Trainer:
             learn = jnp.arange(n) > 0          # train.probe: rollout 0 is not learned from
             if param_explore:
                 k_delta, k_run = jax.random.split(k_roll)
-                delta = sig_p * jax.random.normal(k_delta, (n,) + ls0.theta.shape, ls0.theta.dtype)
+                delta = _enac.perturbations(k_delta, n, ls0.theta.shape, sig_p, ls0.theta.dtype,
+                                            e.antithetic)
+                m_draw = n // 2 if e.antithetic else n
+                keys = (jnp.broadcast_to(k_run, (m_draw,) + k_run.shape) if e.common_condition
+                        else jax.random.split(k_run, m_draw))
+                if e.antithetic:   # rollouts i and i + n/2, (δ_i, −δ_i), share one condition
+                    keys = jnp.concatenate([keys, keys])
                 if probe:      # rollout 0 runs θ itself
                     delta = jnp.where(learn[:, None], delta, 0.0)
                 reward_fn, sigma_fn = self.reward_sigma(hp)
                 fn = lambda th, k: self.ep.rollout(params, k, reward_fn, self.apply, th, sigma_fn,
                                                    mode="mean", gamma=hp.gamma)
-                keys = (jnp.broadcast_to(k_run, (n,) + k_run.shape) if e.common_condition
-                        else jax.random.split(k_run, n))
                 _, R, st, fell, _ = jax.vmap(fn)(ls0.theta + delta, keys)
                 psi = delta / sig_p ** 2       # ∇θ log N(θ + δ; θ, σ_p² I)
                 finite = jnp.all(jnp.isfinite(psi), axis=1) & jnp.isfinite(R)
