@@ -298,8 +298,10 @@ class EnacConfig:
     # exploration "parameter": the δ come in mirrored pairs (δ, −δ) on one condition (symmetric
     # sampling, Sehnke et al. 2010): the pair's mean return carries the baseline and its
     # difference the gradient, R(θ+δ) − R(θ−δ) = 2 δᵀ∇R + O(|δ|³), so the even-order terms of the
-    # return, the largest part of its variance about ψᵀw, drop out of the critic's fit. Needs an
-    # even enac.batch_size; with train.probe, rollout 0 runs θ and its partner stays −δ_0
+    # return, the largest part of its variance about ψᵀw, drop out of the critic's fit. Pairs
+    # within a batch (an even enac.batch_size; with train.probe, rollout 0 runs θ and its partner
+    # stays −δ_0) or, with enac.batch_size 1, two consecutive episodes (the gate is consulted
+    # after the second of a pair only)
     antithetic: bool = False
     # exploration "parameter": after an actor step the kept statistics are re-centred at the new θ
     # (ψ_i → ψ_i − Δθ / param_sigma², exact: the critic is a linear model of R in θ + δ, so
@@ -542,9 +544,10 @@ def _cross_checks(cfg: Config) -> None:
     if cfg.enac.common_condition and cfg.enac.exploration != "parameter":
         raise ConfigError("enac.common_condition: needs enac.exploration parameter (with the "
                           "SAM's noise the rollouts of one key would be the same episode)")
-    if cfg.enac.antithetic and (cfg.enac.exploration != "parameter" or cfg.enac.batch_size % 2):
+    if cfg.enac.antithetic and (cfg.enac.exploration != "parameter"
+                                or (cfg.enac.batch_size % 2 and cfg.enac.batch_size > 1)):
         raise ConfigError("enac.antithetic: needs enac.exploration parameter and an even "
-                          "enac.batch_size")
+                          "enac.batch_size (or 1: pairs of consecutive episodes)")
     if cfg.enac.recenter and cfg.enac.exploration != "parameter":
         raise ConfigError("enac.recenter: needs enac.exploration parameter (episodes of action "
                           "noise are not samples of a linear model in θ)")

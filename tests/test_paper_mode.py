@@ -105,3 +105,24 @@ def test_antithetic_critic_ignores_even_terms():
     with pytest.raises(config.ConfigError, match="^enac.antithetic"):
         config.load("quick", ["enac.exploration=parameter", "enac.antithetic=true",
                               "enac.batch_size=63"])
+
+
+def test_sequential_pairs_mirror_consecutive_episodes():
+    """The key scheme of one-episode mirrored pairs, run as the update runs it: episodes 2k and
+    2k + 1 draw the same δ (and condition key), the next pair a new one."""
+    import jax
+    import jax.numpy as jnp
+    from enac_jax.run.trainer import sequential_pair
+    key, deltas, conds = jax.random.PRNGKey(4), [], []
+    for u in range(6):
+        nxt, k_roll, _ = jax.random.split(key, 3)
+        key, first = sequential_pair(jnp.asarray(u), key, nxt)
+        k_delta, k_run = jax.random.split(k_roll)
+        d = enac.perturbations(k_delta, 1, (3,), 0.1)[0]
+        deltas.append(np.asarray(jnp.where(first, d, -d)))
+        conds.append(np.asarray(k_run))
+        assert bool(first) == (u % 2 == 0)
+    for k in range(3):
+        np.testing.assert_array_equal(deltas[2 * k + 1], -deltas[2 * k])
+        np.testing.assert_array_equal(conds[2 * k + 1], conds[2 * k])
+    assert np.abs(deltas[2] - deltas[0]).min() > 0 and np.abs(deltas[4] - deltas[2]).min() > 0

@@ -456,6 +456,7 @@ def enac_update(
     ridge_rel=0.0,
     min_n=0.0,
     fisher=None,
+    allow=True,
 ) -> EnacUpdate:
     """One pass of the Algorithm ENAC: critic evaluation and gated actor update for one batch.
 
@@ -492,7 +493,8 @@ def enac_update(
     any scale of ψ and any number of episodes: shrinkage of w towards 0 where the episodes do
     not determine it); ``min_n`` keeps the gate shut while n < min_n.  ``fisher`` (K, K):
     the Fisher matrix of the trust region where it is known exactly (parameter-space
-    exploration: I / σ_p²) instead of the estimate A[:K, :K] / n.
+    exploration: I / σ_p²) instead of the estimate A[:K, :K] / n. ``allow`` (bool) false keeps
+    the gate shut for this call whatever its angle (e.g. the first episode of a mirrored pair).
 
     Returns :class:`EnacUpdate` ``(theta, opt_state, stats, w, J, angle, stepped, w_ref)``.
     """
@@ -504,7 +506,8 @@ def enac_update(
     w = w.astype(theta.dtype)
     finite = all_finite(new_stats) & all_finite(w) & jnp.isfinite(J)
     angle = gate_angle(w, w_ref)
-    open_ = gate_open(angle, gate_eps) & finite & (new_stats.n > 0) & (new_stats.n >= min_n)
+    open_ = (gate_open(angle, gate_eps) & finite & (new_stats.n > 0) & (new_stats.n >= min_n)
+             & allow)
 
     w_safe = jnp.where(finite, w, 0.0)
     F = fisher_from_stats(new_stats) if fisher is None else jnp.asarray(fisher, theta.dtype)

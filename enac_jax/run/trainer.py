@@ -37,6 +37,15 @@ class TrainState:
     hp: "Hyper" = None        # the config's numbers (Trainer.hp); not checkpointed: from the config
 
 
+def sequential_pair(update, key, key_next):
+    """Mirrored pairs of one-episode updates (``enac.antithetic`` with ``enac.batch_size`` 1):
+    ``(key_out, first)``. The first update of a pair (even ``update``) keeps ``key`` as the next
+    state's key, so the second draws the same δ and condition from it (and runs −δ); the second
+    passes ``key_next`` on."""
+    first = update % 2 == 0
+    return jnp.where(first, key, key_next), first
+
+
 def reward_params(cfg: Config) -> fuzzy.RewardParams:
     r = cfg.reward
     return fuzzy.RewardParams(x_small_end=r.x_small, x_medium_peak=r.x_medium, x_huge_start=r.x_huge,
@@ -321,14 +330,22 @@ class Trainer:
             key, k_roll, k_samp = jax.random.split(ts.key, 3)
             ls0 = ts.lstate if L.with_numbers is None else L.with_numbers(ts.lstate, hp)
             learn = jnp.arange(n) > 0          # train.probe: rollout 0 is not learned from
+            # enac.antithetic with one episode per update: the pair is two consecutive updates,
+            # the first leaves the key where it was, so the second draws the same δ and
+            # condition and runs −δ; the gate is consulted after the pair only
+            pair_first = jnp.asarray(False)
+            if param_explore and e.antithetic and n == 1:
+                key, pair_first = sequential_pair(ts.update, ts.key, key)
             if param_explore:
                 k_delta, k_run = jax.random.split(k_roll)
                 delta = _enac.perturbations(k_delta, n, ls0.theta.shape, sig_p, ls0.theta.dtype,
-                                            e.antithetic)
-                m_draw = n // 2 if e.antithetic else n
+                                            e.antithetic and n > 1)
+                if e.antithetic and n == 1:
+                    delta = jnp.where(pair_first, delta, -delta)
+                m_draw = n // 2 if e.antithetic and n > 1 else n
                 keys = (jnp.broadcast_to(k_run, (m_draw,) + k_run.shape) if e.common_condition
                         else jax.random.split(k_run, m_draw))
-                if e.antithetic:   # rollouts i and i + n/2, (δ_i, −δ_i), share one condition
+                if e.antithetic and n > 1:   # rollouts i and i + n/2, (δ_i, −δ_i): one condition
                     keys = jnp.concatenate([keys, keys])
                 if probe:      # rollout 0 runs θ itself
                     delta = jnp.where(learn[:, None], delta, 0.0)
@@ -373,7 +390,8 @@ class Trainer:
                     forgetting=ls0.forgetting, gate_eps=ls0.gate_eps, w_ref=ls0.w_ref,
                     optimizer=ls0.replace(eps_kl=eps_e).optimizer(),
                     post_step_decay=ls0.post_step_decay,
-                    ridge_rel=e.ridge_rel, min_n=e.min_episodes, fisher=fisher)
+                    ridge_rel=e.ridge_rel, min_n=e.min_episodes, fisher=fisher,
+                    allow=~pair_first)
                 ls = ls0.replace(theta=res.theta, opt_state=res.opt_state, stats=res.stats,
                                  w_ref=res.w_ref, w=res.w, J=res.J, angle=res.angle,
                                  stepped=res.stepped)
