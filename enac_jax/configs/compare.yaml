@@ -11,13 +11,23 @@
 # rollout, not counted in the budget.
 policy:
   sigma_scale: 1.0
+# ENAC with its search noise in θ (one perturbation δ per rollout, the mean action of θ + δ), the
+# δ in mirrored pairs, the relative ridge for N = 32 < K + 1 = 171 unknowns, on-policy statistics
+# and a trust region shrinking by 0.85 per update (steps of ‖Δθ‖ = σ_p √ε_KL: 1.41 → 0.28);
+# benchmarks/RESULTS.md §6 has the settings this was chosen among and the SAM form of the paper
+# (enac.exploration: action, eps_kl 0.5, post_step_decay 0.9)
 enac:
   mode: batched
   batch_size: 32
+  exploration: parameter
+  param_sigma: 0.1
+  antithetic: true
   step: trust_region
-  eps_kl: 0.5
+  eps_kl: 200.0
+  eps_kl_decay: 0.85
   ridge: 1.0e-4
-  post_step_decay: 0.9
+  ridge_rel: 0.3
+  post_step_decay: 0.0
 train:
   updates: 20
   checkpoint_every: 10

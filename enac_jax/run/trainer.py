@@ -319,7 +319,7 @@ class Trainer:
         probe = self.cfg.train.probe and L.kind == "action"
         e = self.cfg.enac
         # enac.exploration "parameter": one δ ~ N(0, σ_p² I) per episode, the mean action of θ + δ
-        param_explore = L.kind == "action" and e.exploration == "parameter"
+        param_explore = L.name == "enac" and e.exploration == "parameter"
         sig_p = float(e.param_sigma)
         enac_direct = L.name == "enac" and (param_explore or e.ridge_rel > 0 or e.min_episodes > 0
                                             or e.eps_kl_decay < 1.0)
