@@ -28,7 +28,7 @@
 #               nominal 50-step walk of both -> walk_{ctc,stabilised}[_nominal50].json
 #   walktrain   (not in the default) enac-jax train --config walk with the overrides of
 #               $WALK_TRAIN (space-separated KEY=VALUE; default: 8-step windows, batch 2048,
-#               on-policy statistics, 30 updates) into DIR/walk_run, then enac-jax walk
+#               30 updates) into DIR/walk_run, then enac-jax walk
 #               --controller learned and stabilised on the same held-out seeds (20 steps, 32
 #               seeds) -> walk_train.log, walk_learned.json, walk_stabilised_walkcfg.json
 #
@@ -157,7 +157,7 @@ for s in "${STEPS[@]}"; do
       done ;;
     walktrain)
       sets=(); for o in ${WALK_TRAIN:-gait.window_steps=8 gait.n_steps=13 enac.batch_size=2048 \
-        enac.post_step_decay=0 enac.eps_kl=2.0 train.updates=30 train.checkpoint_every=10}; do
+        train.updates=30 train.checkpoint_every=10}; do
         sets+=(--set "$o"); done
       step "walk training" "$DIR/walk_train.log" "$PY" -m enac_jax.cli train --config walk \
         "${sets[@]}" --out "$DIR/walk_run" --overwrite --no-progress \

@@ -32,13 +32,22 @@ actor:
   # (RMS ≈ 22 mm x, 10 mm y over 4-step walks)
   input_scale_x: 50.0
   input_scale_y: 100.0
+# ENAC with its search noise in θ, the δ in mirrored pairs on one drawn start and model (the
+# pair's difference holds the condition fixed), the relative ridge, on-policy statistics and a
+# shrinking trust region: configs/compare.yaml's estimator. The SAM (exploration: action,
+# eps_kl 0.5, post_step_decay 0.9) did not learn on walking (RESULTS §10)
 enac:
   mode: batched
   batch_size: 32
+  exploration: parameter
+  param_sigma: 0.1
+  antithetic: true
   step: trust_region
-  eps_kl: 0.5
+  eps_kl: 200.0
+  eps_kl_decay: 0.85
   ridge: 1.0e-4
-  post_step_decay: 0.9
+  ridge_rel: 0.3
+  post_step_decay: 0.0
 train:
   updates: 20
   checkpoint_every: 5
