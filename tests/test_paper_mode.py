@@ -48,7 +48,6 @@ def test_parameter_exploration_keys():
 
 def test_enac_update_ridge_rule_gate_minimum_and_fisher():
     import jax.numpy as jnp
-    import optax
     rng = np.random.default_rng(3)
     K, N = 6, 4                                   # N < K + 1: the ridge rule poses the critic
     psi = rng.normal(size=(N, K)) * 20.0
