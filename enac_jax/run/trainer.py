@@ -321,6 +321,9 @@ class Trainer:
         # enac.exploration "parameter": one δ ~ N(0, σ_p² I) per episode, the mean action of θ + δ
         param_explore = L.name == "enac" and e.exploration == "parameter"
         sig_p = float(e.param_sigma)
+        # enac.antithetic: mirrored pairs within the batch, or of consecutive one-episode updates
+        pairs_in_batch = param_explore and e.antithetic and n > 1
+        pairs_in_time = param_explore and e.antithetic and n == 1
         enac_direct = L.name == "enac" and (param_explore or e.ridge_rel > 0 or e.min_episodes > 0
                                             or e.eps_kl_decay < 1.0)
 
@@ -334,18 +337,18 @@ class Trainer:
             # the first leaves the key where it was, so the second draws the same δ and
             # condition and runs −δ; the gate is consulted after the pair only
             pair_first = jnp.asarray(False)
-            if param_explore and e.antithetic and n == 1:
+            if pairs_in_time:
                 key, pair_first = sequential_pair(ts.update, ts.key, key)
             if param_explore:
                 k_delta, k_run = jax.random.split(k_roll)
                 delta = _enac.perturbations(k_delta, n, ls0.theta.shape, sig_p, ls0.theta.dtype,
-                                            e.antithetic and n > 1)
-                if e.antithetic and n == 1:
+                                            pairs_in_batch)
+                if pairs_in_time:
                     delta = jnp.where(pair_first, delta, -delta)
-                m_draw = n // 2 if e.antithetic and n > 1 else n
+                m_draw = n // 2 if pairs_in_batch else n
                 keys = (jnp.broadcast_to(k_run, (m_draw,) + k_run.shape) if e.common_condition
                         else jax.random.split(k_run, m_draw))
-                if e.antithetic and n > 1:   # rollouts i and i + n/2, (δ_i, −δ_i): one condition
+                if pairs_in_batch:   # rollouts i and i + n/2, (δ_i, −δ_i): one condition
                     keys = jnp.concatenate([keys, keys])
                 if probe:      # rollout 0 runs θ itself
                     delta = jnp.where(learn[:, None], delta, 0.0)
