@@ -26,6 +26,12 @@ import pytest
 HERE = Path(__file__).resolve()
 ROOT = HERE.parent.parent
 OVR = ["enac.batch_size=8", "enac.eps_kl=0.5", "enac.post_step_decay=0.5"]
+# the learners whose rollouts run perturbed θ at the mean action (Trainer.param_rollouts)
+PARAM_SEARCHES = {
+    "theta_noise": ["enac.exploration=parameter", "enac.param_sigma=0.1", "enac.antithetic=true",
+                    "enac.ridge_rel=0.3", "enac.post_step_decay=0", "enac.eps_kl=200"],
+    "cmaes": ["train.learner=cmaes"],
+}
 
 
 # --------------------------------------------------------------------------- worker side
@@ -278,6 +284,21 @@ def worker_devices(out_path):
     st, fell, traj = tr.evaluate(ts.theta, jax.random.PRNGKey(3), mode="mean", record=True, n=3,
                                  params=tr.ep.params.at_deviation(dev))
     res.update(ev_ret=np.asarray(st.ret), ev_dzmp=np.asarray(traj["dzmp"]))
+    # the parameter-space searches (ENAC's noise in θ, CMA-ES) shard their rollouts the same way
+    for name, ov in PARAM_SEARCHES.items():
+        trp = _trainer(OVR + ov)
+        tsp = trp.init_state()
+        keys = jax.random.split(jax.random.PRNGKey(5), trp.batch)
+        thetas = tsp.theta + 0.1 * jax.random.normal(jax.random.PRNGKey(6), (trp.batch, trp.K))
+        R = distributed.on_mesh(jax.jit(lambda th, k: trp.param_rollouts(
+            th, k, trp.ep.params, trp.hp)[1]), trp.mesh)(thetas, keys)
+        res[f"{name}_spec"] = str(R.sharding.spec)
+        res[f"{name}_ndev"] = len(R.sharding.device_set)
+        hlo = trp.update.lower(tsp).compile().as_text()
+        res[f"{name}_collective"] = any(c in hlo for c in ("all-reduce", "all-gather"))
+        res[f"{name}_theta_init"] = np.asarray(tsp.theta)
+        tsp, m = trp.update(tsp)
+        res.update({f"{name}_theta": np.asarray(tsp.theta), f"{name}_ret": np.asarray(m["ret"])})
     # sequential mode (one rollout per update) runs on any device count
     trs = _trainer(["enac.mode=sequential", "enac.batch_size=1"])
     _, rs = _run_updates(trs, 1, with_rollouts=False)
@@ -518,6 +539,28 @@ def test_one_vs_four_devices_same_enac_statistics(runs):
     assert bool(np.any(r1["stepped0"])) and float(np.linalg.norm(r1["w0"])) > 0
     for k in ("synA", "synb", "synn", "synR", "ev_ret", "ev_dzmp", "seq_A", "seq_theta"):
         _close(r4[k], r1[k])
+
+
+def test_parameter_space_rollouts_sharded_same_numbers(runs):
+    """ENAC with its noise in θ and CMA-ES: the perturbed-θ rollouts are split over the 4
+    devices (not computed whole on each), and an update gives the one-device θ.
+
+    ENAC's step with mirrored δ is the critic's fit to R(θ + δ) − R(θ − δ): in the stand-in
+    episode these differences are ~1e-3 of R, so the float32 reassociation of the sums over
+    devices reaches the step at ~1e-3 of its length; it is compared to 1e-2 of its length (a
+    mis-paired or mis-gathered batch changes it by its whole length). One update only: CMA-ES
+    samples its next population through the eigenvectors of C, which after one update is the
+    identity plus a low-rank term, so its degenerate eigenspace (and the population drawn in
+    it) turns on differences of 1e-10 in C."""
+    r1, r4 = runs["d1"], runs["d4"]
+    for name in PARAM_SEARCHES:
+        assert str(r4[f"{name}_spec"]) == "P('batch',)" and int(r4[f"{name}_ndev"]) == 4, name
+        assert bool(r4[f"{name}_collective"]), name
+        _close(r4[f"{name}_ret"], r1[f"{name}_ret"])
+        t0, t1, t4 = r1[f"{name}_theta_init"], r1[f"{name}_theta"], r4[f"{name}_theta"]
+        step = float(np.linalg.norm(t1 - t0))
+        assert step > 0, name
+        assert float(np.linalg.norm(t4 - t1)) <= 1e-2 * step, (name, step)
 
 
 def test_indivisible_training_batch_is_a_config_error(runs):

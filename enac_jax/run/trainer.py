@@ -307,6 +307,18 @@ class Trainer:
                                          replicated=(theta, params, hp))
         return distributed.batch_map(fn, mesh, keys, explore, replicated=(theta, params, hp))
 
+    def param_rollouts(self, thetas, keys, params, hp, mesh=None):
+        """One σ = 0 rollout (the mean action) of each θ of ``thetas`` (n, K) with its key, in the
+        condition ``params``: the parameter-space searches (ENAC's noise in θ, PI², CMA-ES).
+        Sharded over ``mesh``'s batch axis (default ``self.mesh``) like :meth:`rollouts`; the
+        condition and ``hp`` are replicated."""
+        def fn(th, k, params, hp):
+            reward_fn, sigma_fn = self.reward_sigma(hp)
+            return self.ep.rollout(params, k, reward_fn, self.apply, th, sigma_fn,
+                                   mode="mean", gamma=hp.gamma)
+        return distributed.batch_map(fn, self.mesh if mesh is None else mesh, thetas, keys,
+                                     replicated=(params, hp))
+
     def make_update(self, mesh=None):
         """The update of this learner: a pure function ``update(state, params=None) -> (state,
         metrics)`` (the rollout keys come from ``state.key``; ``params`` the condition, default
@@ -352,10 +364,7 @@ class Trainer:
                     keys = jnp.concatenate([keys, keys])
                 if probe:      # rollout 0 runs θ itself
                     delta = jnp.where(learn[:, None], delta, 0.0)
-                reward_fn, sigma_fn = self.reward_sigma(hp)
-                fn = lambda th, k: self.ep.rollout(params, k, reward_fn, self.apply, th, sigma_fn,
-                                                   mode="mean", gamma=hp.gamma)
-                _, R, st, fell, _ = jax.vmap(fn)(ls0.theta + delta, keys)
+                _, R, st, fell, _ = self.param_rollouts(ls0.theta + delta, keys, params, hp, mesh)
                 psi = delta / sig_p ** 2       # ∇θ log N(θ + δ; θ, σ_p² I)
                 finite = jnp.all(jnp.isfinite(psi), axis=1) & jnp.isfinite(R)
             elif L.kind == "action":
@@ -365,11 +374,8 @@ class Trainer:
                 finite = jnp.all(jnp.isfinite(psi), axis=1) & jnp.isfinite(R)
             else:
                 thetas = L.sample(ls0, k_samp, n)
-                keys = jax.random.split(k_roll, n)
-                reward_fn, sigma_fn = self.reward_sigma(hp)
-                fn = lambda th, k: self.ep.rollout(params, k, reward_fn, self.apply, th, sigma_fn,
-                                                   mode="mean", gamma=hp.gamma)
-                psi, R, st, fell, _ = jax.vmap(fn)(thetas, keys)
+                psi, R, st, fell, _ = self.param_rollouts(thetas, jax.random.split(k_roll, n),
+                                                          params, hp, mesh)
                 finite = jnp.isfinite(R)
             # reward.fall_penalty: a fall is scored (the steps left are BAD) and learned from
             ok = finite if self.cfg.reward.fall_penalty else finite & ~fell
