@@ -24,7 +24,8 @@ the episodes. The combined CoP of both feet (the training metric) is reported as
 ``--push-sweep``: a trunk push of 0.1 s (a constant force on the base body, world frame) in the
 middle of the single support of the window's third step: ``forward`` (+x), ``outward`` (toward
 the stance foot's outer side) and ``inward`` (toward the swing foot); ``lateral`` is the smaller
-of the two sideways results. The footsteps are the plan's (no step adjustment). The impulse
+of the two sideways results. The footsteps are the controller's: the plan's for ``ctc``, moved
+by the step adjustment (``controller.dcm.step_gain``) for the stabilised ones. The impulse
 is bisected on a grid of ``PUSH_RESOLUTION`` N·s up to ``PUSH_MAX`` N·s; ``push_survived_ns`` is
 the largest grid impulse that every seed walks the whole window through, among the
 ``push_seeds`` seeds that walk it unpushed (a seed that falls without a push says nothing about
