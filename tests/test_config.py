@@ -100,6 +100,8 @@ def test_dotted_override_and_types():
     ({"enac": {"common_condition": True}}, "enac.common_condition"),
     ({"sim": {"impl": "cuda"}}, "sim.impl"),
     ({"sim": {"jacobian": "banded"}}, "sim.jacobian"),
+    ({"actor": {"time_basis": 1}}, "actor.time_basis"),
+    ({"actor": {"time_basis": 4}, "gait": {"window_steps": 2, "n_steps": 7}}, "actor.time_basis"),
 ])
 def test_errors_name_the_key(data, key):
     with pytest.raises(config.ConfigError) as e:

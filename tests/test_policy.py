@@ -152,3 +152,41 @@ def test_sample_moments():
     # scalar sigma broadcast
     us = policy.sample(key, mean, 0.2)
     assert us.shape == (6,)
+
+
+def test_time_basis_feedforward():
+    """actor.time_basis: the hat functions sum to 1 over the episode and their weighted sum is the
+    piecewise-linear interpolation of the weights (against numpy's interp); the Trainer's θ0
+    gains B × n zeros, its ACTOR reads only its own part; the episode's action is ACTOR +
+    φ(k) W (eager, no MJX compile)."""
+    from enac_jax import config
+    from enac_jax.biped.episode import Episode
+    from enac_jax.run.trainer import build_actor
+
+    H, B, n = 333, 8, 6
+    ks = np.arange(H)
+    phi = np.asarray(jax.vmap(lambda k: policy.time_basis(k, H, B))(jnp.asarray(ks)))
+    np.testing.assert_allclose(phi.sum(axis=1), 1.0, atol=1e-6)
+    assert phi.min() >= 0.0 and int(np.count_nonzero(phi[100])) <= 2
+    W = np.random.default_rng(0).normal(size=(B, n)).astype(np.float32)
+    centres = np.linspace(0, H - 1, B)
+    interp = np.stack([np.interp(ks, centres, W[:, i]) for i in range(n)], axis=1)
+    np.testing.assert_allclose(phi @ W, interp, atol=1e-5)
+
+    cfg = config.load("quick", [f"actor.time_basis={B}"])
+    _, th0, _, apply = build_actor(cfg)
+    _, th_plain, _, apply_plain = build_actor(config.load("quick"))
+    K0 = th_plain.shape[0]
+    assert th0.shape[0] == K0 + B * n and not np.any(np.asarray(th0[K0:]))
+    th = jnp.asarray(np.random.default_rng(1).normal(size=th0.shape[0]) * 0.1, jnp.float32)
+    x = jnp.asarray([0.01, -0.004], jnp.float32)
+    np.testing.assert_array_equal(np.asarray(apply(th, x)), np.asarray(apply_plain(th[:K0], x)))
+
+    ep = Episode(cfg)
+    assert ep.horizon == H
+    toy = lambda t, x: t[:n] * x[0]
+    act = ep.policy(toy)
+    thw = jnp.concatenate([jnp.arange(1.0, n + 1.0), jnp.asarray(W.reshape(-1))])
+    for k in (0, 57, 200, H - 1):
+        np.testing.assert_allclose(np.asarray(act(ep.params, thw, x, k)),
+                                   np.arange(1.0, n + 1.0) * 0.01 + interp[k], rtol=1e-5, atol=1e-6)

@@ -39,6 +39,7 @@ from . import stabiliser as stab
 from . import zmp
 from ..config import Config, ConfigError, resolve_path
 from .gait import build_reference, single_support_left
+from ..learn.policy import time_basis
 from .robot import robot_spec, load_model
 
 
@@ -364,7 +365,16 @@ class Episode:
         """act(params, θ, x, k): the ACTOR at control step k. Multi-step windows with
         ``actor.mirror``: on a step whose stance sole is not the first step's, the input is
         (Δx, −Δy) and the six torques are swapped right_* ↔ left_*; otherwise (and always in a
-        one-step window) it is ``actor_apply(θ, x)``."""
+        one-step window) it is ``actor_apply(θ, x)``. With ``actor.time_basis`` B > 0 (one-step
+        windows only) the last B × n entries of θ are feedforward weights W (B, n), and the
+        action is ``actor_apply(θ, x) + φ(k) W`` (:func:`enac_jax.learn.policy.time_basis`)."""
+        B = int(self.cfg.actor.time_basis)
+        if B > 0:
+            n, H = len(self.spec.comp_index), self.horizon
+
+            def act_ff(params, th, x, k):
+                return actor_apply(th, x) + time_basis(k, H, B) @ th[-B * n:].reshape(B, n)
+            return act_ff
         if not (self.dynamic_stance and self.cfg.actor.mirror):
             return lambda params, th, x, k: actor_apply(th, x)
         perm, flip = self.mirror_perm(), jnp.asarray([1.0, -1.0], jnp.float32)

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["sam_sigma", "sample", "sample_with_score", "log_prob", "grad_log_prob",
+__all__ = ["sam_sigma", "sample", "sample_with_score", "log_prob", "grad_log_prob", "time_basis",
            "episode_score"]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
@@ -121,3 +121,14 @@ def episode_score(apply_fn: Callable, theta, xs, us, sigmas, gamma=1.0, mask=Non
         cot = jnp.where(keep.reshape((T,) + (1,) * (means.ndim - 1)), cot, 0.0)
     (g,) = vjp(cot)
     return g
+
+
+def time_basis(k, horizon: int, n: int):
+    """(n,) triangular functions of the control step k (hat functions centred at n evenly spaced
+    steps from 0 to horizon − 1, each reaching zero at its neighbours' centres): a partition of
+    unity on [0, horizon − 1], so Σ_j φ_j(k) W_j interpolates the rows W_j linearly between
+    their centres (the feedforward of ``actor.time_basis``)."""
+    c = jnp.linspace(0.0, horizon - 1.0, n)
+    h = (horizon - 1.0) / (n - 1)
+    return jnp.clip(1.0 - jnp.abs(jnp.asarray(k, jnp.float32) - c) / h, 0.0, 1.0)
+

@@ -102,8 +102,23 @@ def build_actor(cfg: Config):
     (:class:`baselines.rbf.RbfActor`) over the same inputs with the same input scaling: layout
     "full" 170 parameters (25 × 6 consequents, learnable centres and widths), layout "paper"
     70 (25 × 2 synergy amplitudes mapped to the 6 joints by the fuzzy "paper" layout's fixed
-    synergy matrix).  Both start as "no compensation" (zero output).
+    synergy matrix).  Both start as "no compensation" (zero output).  ``actor.time_basis`` B > 0 appends
+    B × n feedforward weights (zeros) to θ: apply then evaluates the ACTOR on its own part, and
+    :meth:`Episode.policy` adds Σ_j φ_j(k) W_j.
     """
+    module, theta0, unravel, apply = _build_actor(cfg)
+    B = cfg.actor.time_basis
+    if B == 0:
+        return module, theta0, unravel, apply
+    # actor.time_basis: B × n feedforward weights after the ACTOR's parameters; the ACTOR sees
+    # its own part, the episode's policy adds the feedforward (Episode.policy)
+    ka = int(theta0.shape[0])
+    n_comp = len(cfg.model.compensation_joints)
+    theta0 = jnp.concatenate([theta0, jnp.zeros(B * n_comp, theta0.dtype)])
+    return module, theta0, unravel, lambda th, x: apply(th[:ka], x)
+
+
+def _build_actor(cfg: Config):
     a = cfg.actor
     key = jax.random.PRNGKey(cfg.train.seed)
     kw = dict(input_scale=(a.input_scale_x, a.input_scale_y), torque_scale=a.torque_scale)
