@@ -38,8 +38,8 @@ from .. import distributed
 from . import stabiliser as stab
 from . import zmp
 from ..config import Config, ConfigError, resolve_path
-from .gait import build_reference, single_support_left
 from ..learn.policy import time_basis
+from .gait import build_reference, single_support_left
 from .robot import robot_spec, load_model
 
 

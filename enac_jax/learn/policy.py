@@ -131,4 +131,3 @@ def time_basis(k, horizon: int, n: int):
     c = jnp.linspace(0.0, horizon - 1.0, n)
     h = (horizon - 1.0) / (n - 1)
     return jnp.clip(1.0 - jnp.abs(jnp.asarray(k, jnp.float32) - c) / h, 0.0, 1.0)
-
