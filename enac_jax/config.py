@@ -230,8 +230,9 @@ class ActorConfig:
     # so a compensator trained on one stance leg acts the same way on the other
     mirror: bool = True
     # a learned feedforward on top of the ACTOR (0: none, the paper's ACTOR alone): B triangular
-    # functions of the control step, evenly spaced over the one-step episode, each with one
-    # torque per compensation joint (B × n more parameters); u = ACTOR(Δx, Δy) + Σ_j φ_j(k) W_j.
+    # functions of the control step, evenly spaced over each step of the window (one step in the
+    # paper's episode), each with one torque per compensation joint (B × n more parameters);
+    # u = ACTOR(Δx, Δy) + Σ_j φ_j(k) W_j, mirrored with the ACTOR on the other stance leg.
     # With the same initial deviation in every episode, this is what the error left by the
     # ZMP-fed ACTOR needs (benchmarks/RESULTS.md §2)
     time_basis: int = f(0, lo=0, hi=256)
@@ -517,9 +518,6 @@ def from_dict(data: dict, overrides: list[str] | None = None) -> Config:
 def _cross_checks(cfg: Config) -> None:
     if cfg.actor.time_basis == 1:
         raise ConfigError("actor.time_basis: 1 is not a basis (0 for none, or at least 2)")
-    if cfg.actor.time_basis > 0 and cfg.gait.window_steps > 1:
-        raise ConfigError("actor.time_basis: needs gait.window_steps 1 (the functions span the "
-                          "one-step episode)")
     r = cfg.reward
     if not (r.x_small <= r.x_medium <= r.x_huge):
         raise ConfigError("reward.x_small: breakpoints must satisfy x_small <= x_medium <= x_huge")

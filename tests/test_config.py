@@ -101,7 +101,6 @@ def test_dotted_override_and_types():
     ({"sim": {"impl": "cuda"}}, "sim.impl"),
     ({"sim": {"jacobian": "banded"}}, "sim.jacobian"),
     ({"actor": {"time_basis": 1}}, "actor.time_basis"),
-    ({"actor": {"time_basis": 4}, "gait": {"window_steps": 2, "n_steps": 7}}, "actor.time_basis"),
 ])
 def test_errors_name_the_key(data, key):
     with pytest.raises(config.ConfigError) as e:
@@ -178,7 +177,8 @@ def test_sim_solver_options_reach_mujoco_and_mjx():
 
 
 def test_compensation_joints_set_the_actor_outputs():
-    """Ten compensation joints with layout full: ten ACTOR outputs and 20 + 25·10 parameters."""
+    """Ten compensation joints with layout full: ten ACTOR outputs and 20 + 25·10 parameters, plus
+    ten feedforward torques per function of ``actor.time_basis``."""
     import jax.numpy as jnp
 
     from enac_jax.run.trainer import build_actor
@@ -186,5 +186,5 @@ def test_compensation_joints_set_the_actor_outputs():
             for j in ("hip_roll", "hip_pitch", "knee", "ankle_pitch", "ankle_roll")]
     cfg = config.load("quick", [f"model.compensation_joints=[{','.join(legs)}]"])
     _, theta0, _, apply = build_actor(cfg)
-    assert theta0.shape == (270,)
+    assert theta0.shape == (270 + 10 * cfg.actor.time_basis,) and cfg.actor.time_basis > 0
     assert apply(theta0 + 0.1, jnp.asarray([0.01, -0.005])).shape == (10,)

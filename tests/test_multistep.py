@@ -125,7 +125,7 @@ def test_mirrored_policy_on_the_other_stance_leg():
 
     from enac_jax.biped import episode as env
 
-    cfg = config.load("quick", ["gait.window_steps=2", "gait.n_steps=7"])
+    cfg = config.load("quick", ["gait.window_steps=2", "gait.n_steps=7", "actor.time_basis=0"])
     ep = env.Episode(cfg)
     names = list(ep.spec.comp_names)
     perm = [names.index(n.replace("right_", "L").replace("left_", "right_").replace("L", "left_", 1))

@@ -39,11 +39,11 @@ def test_stats_recenter_matches_shifted_rollouts():
 def test_parameter_exploration_keys():
     cfg = config.load("paper")
     assert cfg.enac.exploration == "parameter"
-    q = config.load("quick").enac       # the other configs keep the paper's SAM and old update
+    q = config.load("gpu").enac       # the gpu config keeps the paper's SAM and old update
     assert (q.exploration, q.recenter, q.ridge_rel, q.min_episodes, q.eps_kl_decay) == \
         ("action", False, 0.0, 0.0, 1.0)
     with pytest.raises(config.ConfigError):
-        config.load("quick", ["enac.recenter=true"])
+        config.load("gpu", ["enac.recenter=true"])
 
 
 def test_enac_update_ridge_rule_gate_minimum_and_fisher():

@@ -175,7 +175,7 @@ def test_time_basis_feedforward():
 
     cfg = config.load("quick", [f"actor.time_basis={B}"])
     _, th0, _, apply = build_actor(cfg)
-    _, th_plain, _, apply_plain = build_actor(config.load("quick"))
+    _, th_plain, _, apply_plain = build_actor(config.load("quick", ["actor.time_basis=0"]))
     K0 = th_plain.shape[0]
     assert th0.shape[0] == K0 + B * n and not np.any(np.asarray(th0[K0:]))
     th = jnp.asarray(np.random.default_rng(1).normal(size=th0.shape[0]) * 0.1, jnp.float32)
@@ -190,3 +190,36 @@ def test_time_basis_feedforward():
     for k in (0, 57, 200, H - 1):
         np.testing.assert_allclose(np.asarray(act(ep.params, thw, x, k)),
                                    np.arange(1.0, n + 1.0) * 0.01 + interp[k], rtol=1e-5, atol=1e-6)
+
+
+def test_time_basis_every_step_mirrored():
+    """actor.time_basis in a multi-step window: the functions restart at each step (a step runs
+    from the stance change to the next, as the window's step ends say), and on the other stance
+    leg the ACTOR's input is (Δx, −Δy) and ACTOR + feedforward are swapped right_* ↔ left_*
+    (against numpy's interp over each step's own samples; eager, no MJX compile)."""
+    from enac_jax import config
+    from enac_jax.biped.episode import Episode
+    from enac_jax.studies.walk import step_ends
+
+    B, n = 5, 6
+    cfg = config.load("quick", [f"actor.time_basis={B}", "gait.window_steps=2", "gait.n_steps=7"])
+    ep = Episode(cfg)
+    ends = step_ends(ep.ref)
+    assert len(ends) == 2 and ends[-1] == ep.horizon
+    W = np.random.default_rng(2).normal(size=(B, n)).astype(np.float32)
+    lin = np.arange(1.0, n + 1.0, dtype=np.float32)
+    toy = lambda t, x: t[:n] * x[0] + t[n:2 * n] * x[1]
+    act = ep.policy(toy)
+    th = jnp.concatenate([jnp.asarray(lin), jnp.asarray(lin[::-1]), jnp.asarray(W.reshape(-1))])
+    x = np.asarray([0.01, -0.004], np.float32)
+    perm = np.asarray(ep.mirror_perm())
+    assert sorted(perm) == list(range(n)) and np.any(perm != np.arange(n))
+    for step, (k0, k1) in enumerate(zip([0, *ends[:-1]], ends)):
+        centres = np.linspace(0, k1 - k0 - 1, B)
+        for k in (k0, k0 + 101, k1 - 1):
+            ff = np.array([np.interp(k - k0, centres, W[:, i]) for i in range(n)])
+            xs = x if step == 0 else x * np.asarray([1.0, -1.0], np.float32)
+            u = lin * xs[0] + lin[::-1] * xs[1] + ff
+            want = u if step == 0 else u[perm]
+            np.testing.assert_allclose(np.asarray(act(ep.params, th, jnp.asarray(x), k)), want,
+                                       rtol=1e-5, atol=1e-6)

@@ -45,9 +45,10 @@ import pytest
 from enac_jax import cli, config
 from enac_jax.run import checkpoint, loop
 from enac_jax.run.trainer import Trainer
+from overrides import SAM
 
 ROOT = Path(__file__).resolve().parent.parent
-OVR = ["enac.batch_size=2", "train.updates=3", "train.checkpoint_every=1", "enac.eps_kl=2.0"]
+OVR = SAM + ["enac.batch_size=2", "train.updates=3", "train.checkpoint_every=1", "enac.eps_kl=2.0"]
 TRAIN = ["train", "--config", "quick", "--no-progress"] + sum((["--set", o] for o in OVR), [])
 KILL_WINDOW_S = 4.0           # the rest of the run after checkpoint 1: ~1 s of updates and saves, then traces and figures
 RUNS_TIMEOUT_S = 900.0

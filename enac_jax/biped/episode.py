@@ -362,26 +362,40 @@ class Episode:
                               "joints (or set actor.mirror=false)") from None
 
     def policy(self, actor_apply):
-        """act(params, θ, x, k): the ACTOR at control step k. Multi-step windows with
-        ``actor.mirror``: on a step whose stance sole is not the first step's, the input is
-        (Δx, −Δy) and the six torques are swapped right_* ↔ left_*; otherwise (and always in a
-        one-step window) it is ``actor_apply(θ, x)``. With ``actor.time_basis`` B > 0 (one-step
-        windows only) the last B × n entries of θ are feedforward weights W (B, n), and the
-        action is ``actor_apply(θ, x) + φ(k) W`` (:func:`enac_jax.learn.policy.time_basis`)."""
+        """act(params, θ, x, k): the ACTOR at control step k, plus the feedforward of
+        ``actor.time_basis``. Multi-step windows with ``actor.mirror``: on a step whose stance
+        sole is not the first step's, the input is (Δx, −Δy) and the six torques are swapped
+        right_* ↔ left_*; otherwise (and always in a one-step window) it is ``actor_apply(θ, x)``.
+        With ``actor.time_basis`` B > 0 the last B × n entries of θ are feedforward weights W
+        (B, n) (:func:`enac_jax.run.trainer.build_actor` keeps them out of the ACTOR's part), and
+        φ(k) W (:func:`enac_jax.learn.policy.time_basis`) is added to the ACTOR's torques before
+        the mirror: the functions span each step of the window (a step runs from the lift-off
+        where ``params.stance`` changes to the next), so one W is the feedforward of every step,
+        mirrored like the ACTOR on the other stance leg."""
         B = int(self.cfg.actor.time_basis)
-        if B > 0:
-            n, H = len(self.spec.comp_index), self.horizon
+        n, H = len(self.spec.comp_index), self.horizon
+        if B == 0:
+            u_of = lambda params, th, x, k: actor_apply(th, x)
+        elif not self.dynamic_stance:
+            u_of = lambda params, th, x, k: (actor_apply(th, x)
+                                             + time_basis(k, H, B) @ th[-B * n:].reshape(B, n))
+        else:
+            idx = jnp.arange(H)
 
-            def act_ff(params, th, x, k):
-                return actor_apply(th, x) + time_basis(k, H, B) @ th[-B * n:].reshape(B, n)
-            return act_ff
+            def u_of(params, th, x, k):
+                st = params.stance
+                start = jnp.concatenate([jnp.ones(1, bool), st[1:] != st[:-1]])
+                k0 = jnp.max(jnp.where(start & (idx <= k), idx, 0))
+                k1 = jnp.min(jnp.where(start & (idx > k), idx, H))
+                phi = time_basis(k - k0, k1 - k0, B)
+                return actor_apply(th, x) + phi @ th[-B * n:].reshape(B, n)
         if not (self.dynamic_stance and self.cfg.actor.mirror):
-            return lambda params, th, x, k: actor_apply(th, x)
+            return u_of
         perm, flip = self.mirror_perm(), jnp.asarray([1.0, -1.0], jnp.float32)
 
         def act(params, th, x, k):
             mir = params.stance[jnp.minimum(k, self.horizon - 1)] != self.stance
-            u = actor_apply(th, jnp.where(mir, x * flip, x))
+            u = u_of(params, th, jnp.where(mir, x * flip, x), k)
             return jnp.where(mir, u[perm], u)
         return act
 
