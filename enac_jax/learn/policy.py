@@ -127,7 +127,8 @@ def time_basis(k, horizon: int, n: int):
     """(n,) triangular functions of the control step k (hat functions centred at n evenly spaced
     steps from 0 to horizon − 1, each reaching zero at its neighbours' centres): a partition of
     unity on [0, horizon − 1], so Σ_j φ_j(k) W_j interpolates the rows W_j linearly between
-    their centres (the feedforward of ``actor.time_basis``)."""
+    their centres (the feedforward of ``actor.time_basis``). ``horizon`` may be traced (the
+    length of the current step of a multi-step window); n is static."""
     c = jnp.linspace(0.0, horizon - 1.0, n)
     h = (horizon - 1.0) / (n - 1)
     return jnp.clip(1.0 - jnp.abs(jnp.asarray(k, jnp.float32) - c) / h, 0.0, 1.0)
