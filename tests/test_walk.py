@@ -114,6 +114,12 @@ def test_window_config():
     n = walk.window_config(cfg, "ctc", 3, nominal=True)
     assert n.model_error.mass_rel == n.init.joint_dev == n.init.vel_dev == 0.0
     assert walk.window_config(cfg, "ctc", walk.MAX_STEPS).gait.n_steps <= 64
+    # a feedforward learned on one step and walked for several: a note; none for a run trained
+    # on walking windows, for one step, or without the feedforward
+    assert cfg.actor.time_basis > 0 and "actor.time_basis" in walk.feedforward_notice(cfg, 12)
+    assert walk.feedforward_notice(cfg, 1) is None
+    assert walk.feedforward_notice(config.load("quick", ["actor.time_basis=0"]), 12) is None
+    assert walk.feedforward_notice(config.load("walk", ["actor.time_basis=8"]), 12) is None
 
 
 def test_stabilised_walk_and_per_sole_metric(walked):

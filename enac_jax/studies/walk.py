@@ -76,6 +76,17 @@ def window_config(cfg: Config, controller: str, steps: int, nominal: bool = Fals
         raise ConfigError(f"walk --controller {controller} --steps {steps}: {e}") from None
 
 
+def feedforward_notice(cfg: Config, steps: int) -> str | None:
+    """The line ``walk`` prints when a run's feedforward (``actor.time_basis``) was learned on
+    one-step episodes and is walked for several steps: its torques are the trained step's, from
+    that step's start, and they repeat on every step (benchmarks/RESULTS.md §2); else None."""
+    if steps > 1 and cfg.actor.time_basis > 0 and cfg.gait.window_steps == 1:
+        return (f"note: this run's feedforward (actor.time_basis {cfg.actor.time_basis}) was "
+                f"learned on one step; the walk repeats it on each of the {steps} steps "
+                "(train on walking episodes, --config walk, for a walk)")
+    return None
+
+
 def seed_conditions(ep, cfg: Config, seeds) -> tuple:
     """(a batch of EnvParams, a batch of keys): seed s's estimated model and its random start."""
     R = dataclasses.replace
@@ -249,6 +260,9 @@ def walk(cfg: Config, controller: str, steps: int, seeds, run=None, theta=None,
     from ..run.trainer import Trainer
     t0 = time.time()
     wcfg = window_config(cfg, controller, steps, nominal)
+    note = feedforward_notice(cfg, steps) if controller == "learned" else None
+    if note:
+        print(note, file=sys.stderr, flush=True)
     if progress:
         print(f"building the {steps}-step gait …", file=sys.stderr, flush=True)
     tr = Trainer(wcfg, Episode(wcfg))
@@ -276,6 +290,8 @@ def walk(cfg: Config, controller: str, steps: int, seeds, run=None, theta=None,
     t_walk = time.time() - t1
     out = {"controller": controller, "stabiliser": wcfg.controller.stabiliser, "steps": steps,
            "first_seed": int(seeds[0]), "nominal": nominal, **summary(rows)}
+    if note:
+        out["note"] = note
     if push:
         walked = np.array([not r["fell"] for r in rows])
         out["push_seeds"] = int(walked.sum())       # the seeds the sweep counts
@@ -322,6 +338,6 @@ def main(args) -> int:
     return 0
 
 
-__all__ = ["walk", "window_config", "seed_conditions", "make_program", "summary", "push_sweep",
+__all__ = ["walk", "window_config", "feedforward_notice", "seed_conditions", "make_program", "summary", "push_sweep",
            "episode_rows", "with_push", "compile_program", "DIRECTIONS",
            "CONTROLLERS", "DEFAULT_FIRST_SEED"]
