@@ -13,9 +13,9 @@ from enac_jax.studies import compare, generalise
 from enac_jax import config
 from enac_jax.run import trainer as train
 from enac_jax.biped.episode import Episode
-from overrides import SAM
+from overrides import SMALL_RUN, STAND_IN
 
-OVR = SAM + ["enac.batch_size=2", "train.updates=3", "train.checkpoint_every=1", "enac.eps_kl=2.0"]
+OVR = SMALL_RUN
 
 
 def _cfg(*extra):
@@ -25,8 +25,8 @@ def _cfg(*extra):
 # --------------------------------------------------------------------------- actor.kind
 @pytest.mark.parametrize("layout", ["full", "paper"])
 def test_rbf_actor_parameter_count_and_outputs(layout):
-    cf = _cfg(f"actor.layout={layout}", "actor.time_basis=0")
-    cr = _cfg(f"actor.layout={layout}", "actor.kind=rbf", "actor.time_basis=0")
+    cf = _cfg(f"actor.layout={layout}")
+    cr = _cfg(f"actor.layout={layout}", "actor.kind=rbf")
     _, th_f, _, _ = train.build_actor(cf)
     module, th_r, unravel, apply = train.build_actor(cr)
     # comparable size: within 15 % of the fuzzy ACTOR's (170 / 170, 62 / 70)
@@ -191,8 +191,7 @@ def test_vmapped_seeds_equal_the_seed_by_seed_updates():
     twice in a row, up to float32 reassociation. The stand-in episode of test_distributed (same
     rollout signature and outputs, no MJX) keeps the compile to seconds."""
     from test_distributed import _fake_episode_cls
-    cfg = config.load("quick",
-                      SAM + ["enac.batch_size=8", "enac.eps_kl=0.5", "enac.post_step_decay=0.5"])
+    cfg = config.load("quick", STAND_IN)
     ep = _fake_episode_cls()()
     tr = train.Trainer(cfg, ep)
     seeds = [0, 3, 7]
@@ -230,8 +229,7 @@ def test_grid_variants_in_one_vmapped_program_equal_their_own_configs():
     each variant's own config, stepped alone (its numbers as the program's values, train.Hyper).
     Variants change ε_KL, the post-step decay and the reward breakpoints; they must change θ."""
     from test_distributed import _fake_episode_cls
-    cfg = config.load("quick",
-                      SAM + ["enac.batch_size=8", "enac.eps_kl=0.5", "enac.post_step_decay=0.5"])
+    cfg = config.load("quick", STAND_IN)
     grid = compare.parse_grid(["enac.eps_kl=0.5,0.05", "reward.x_small=0.01,0.001"])
     variants = compare.grid_variants(cfg, grid)
     assert [v for v, _ in variants] == [

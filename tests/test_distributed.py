@@ -22,12 +22,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from overrides import SAM
+from overrides import STAND_IN
 
 HERE = Path(__file__).resolve()
 ROOT = HERE.parent.parent
 # quick's own learner is one of PARAM_SEARCHES
-OVR = SAM + ["enac.batch_size=8", "enac.eps_kl=0.5", "enac.post_step_decay=0.5"]
+OVR = STAND_IN
 # the learners whose rollouts run perturbed θ at the mean action (Trainer.param_rollouts)
 PARAM_SEARCHES = {
     "theta_noise": ["enac.exploration=parameter", "enac.param_sigma=0.1", "enac.antithetic=true",

@@ -1,7 +1,7 @@
 """Reliability: interruptions, corrupted checkpoints, faults in rollouts, bad input, seeds.
 
-Runs use the quick config with the overrides test_train.py uses (``OVR``), so that every compiled
-program is a persistent-cache hit (tests/conftest.py's cache is handed to the subprocesses).
+Runs use the quick config with the overrides test_train.py uses (``OVR``, tests/overrides.py's
+``SMALL_RUN``), so that every compiled program is a persistent-cache hit (tests/conftest.py's cache is handed to the subprocesses).
 
 * ``run_a`` -- the uninterrupted reference, trained in-process by ``loop.train`` with the
   ``update`` program the seed-1 trainer has already traced (``Trainer`` shares it by
@@ -45,10 +45,10 @@ import pytest
 from enac_jax import cli, config
 from enac_jax.run import checkpoint, loop
 from enac_jax.run.trainer import Trainer
-from overrides import SAM
+from overrides import SMALL_RUN
 
 ROOT = Path(__file__).resolve().parent.parent
-OVR = SAM + ["enac.batch_size=2", "train.updates=3", "train.checkpoint_every=1", "enac.eps_kl=2.0"]
+OVR = SMALL_RUN
 TRAIN = ["train", "--config", "quick", "--no-progress"] + sum((["--set", o] for o in OVR), [])
 KILL_WINDOW_S = 4.0           # the rest of the run after checkpoint 1: ~1 s of updates and saves, then traces and figures
 RUNS_TIMEOUT_S = 900.0

@@ -9,9 +9,9 @@ import pytest
 from enac_jax import config
 from enac_jax.run import loop as train
 from enac_jax.run.evaluate import evaluate_run
-from overrides import SAM
+from overrides import SMALL_RUN
 
-OVR = SAM + ["enac.batch_size=2", "train.updates=3", "train.checkpoint_every=1", "enac.eps_kl=2.0"]
+OVR = SMALL_RUN
 
 
 def _rows(run):

@@ -102,9 +102,9 @@ def build_actor(cfg: Config):
     (:class:`baselines.rbf.RbfActor`) over the same inputs with the same input scaling: layout
     "full" 170 parameters (25 × 6 consequents, learnable centres and widths), layout "paper"
     70 (25 × 2 synergy amplitudes mapped to the 6 joints by the fuzzy "paper" layout's fixed
-    synergy matrix).  Both start as "no compensation" (zero output).  ``actor.time_basis`` B > 0 appends
-    B × n feedforward weights (zeros) to θ: apply then evaluates the ACTOR on its own part, and
-    :meth:`Episode.policy` adds Σ_j φ_j(k) W_j.
+    synergy matrix).  Both start as "no compensation" (zero output).  ``actor.time_basis``
+    B > 0 appends B × n feedforward weights (zeros) to θ: apply then evaluates the ACTOR on its
+    own part, and :meth:`Episode.policy` adds Σ_j φ_j(k) W_j.
     """
     module, theta0, unravel, apply = _build_actor(cfg)
     B = cfg.actor.time_basis

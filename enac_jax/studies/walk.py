@@ -338,6 +338,6 @@ def main(args) -> int:
     return 0
 
 
-__all__ = ["walk", "window_config", "feedforward_notice", "seed_conditions", "make_program", "summary", "push_sweep",
-           "episode_rows", "with_push", "compile_program", "DIRECTIONS",
+__all__ = ["walk", "window_config", "feedforward_notice", "seed_conditions", "make_program",
+           "summary", "push_sweep", "episode_rows", "with_push", "compile_program", "DIRECTIONS",
            "CONTROLLERS", "DEFAULT_FIRST_SEED"]
