@@ -163,19 +163,6 @@ class StabiliserConfig:
     step_max_x: float = f(0.0, lo=0.0, hi=0.3)
     step_max_out: float = f(0.06, lo=0.0, hi=0.3)
     step_max_in: float = f(0.01, lo=0.0, hi=0.1)
-    # step timing (stabiliser.step_rate; needs step_gain > 0): in single support, where the
-    # landing target lies beyond the step adjustment's lateral bounds by e [m], the reference
-    # (swing foot, CoM path, contact plan) runs at 1 + step_time_gain × e samples per control
-    # step, at most step_time_max, so the swing sole lands sooner; the lead over the plan is
-    # paid back at 1 − lead / step_time_tau [s], no slower than step_time_min (0: off, the
-    # plan's timing)
-    step_time_gain: float = f(0.0, lo=0.0, hi=1000.0)
-    step_time_max: float = f(2.0, lo=1.0, hi=4.0)
-    step_time_min: float = f(0.8, lo=0.1, hi=1.0)
-    step_time_tau: float = f(1.0, lo=0.01)
-    step_time_dead: float = f(0.0, lo=0.0)      # m of excess that leave the timing alone
-    step_time_lag: float = f(0.03, lo=0.0)      # s: the rate follows its target with this lag
-    step_time_com: Literal["warp", "plan"] = "warp"
 
 
 @dataclass(frozen=True)
@@ -588,9 +575,6 @@ def _cross_checks(cfg: Config) -> None:
                                                                  and cc.closed_form):
         raise ConfigError("controller.dcm.cop_limit: needs controller.contacts stance and "
                           "controller.closed_form true (or cop_limit 0)")
-    if cc.stabiliser == "dcm" and cc.dcm.step_time_gain > 0 and cc.dcm.step_gain <= 0:
-        raise ConfigError("controller.dcm.step_time_gain: times the adjusted steps; needs "
-                          "controller.dcm.step_gain > 0 (or step_time_gain 0)")
     if cc.stabiliser == "dcm" and cc.dcm.yaw_limit > 0 and cc.dcm.cop_limit <= 0:
         raise ConfigError("controller.dcm.yaw_limit: acts with the CoP limit; needs "
                           "controller.dcm.cop_limit > 0 (or yaw_limit 0)")

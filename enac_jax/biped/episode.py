@@ -114,8 +114,6 @@ class EnvState:
     fell: jax.Array
     dcm_int: jax.Array    # (2,) the stabiliser's DCM integral ∫(ξ − ξ_ref) dt (zero without one)
     foot_off: jax.Array   # (2, 2) the soles' landing offsets of the step adjustment (world x, y)
-    kr: jax.Array         # the reference time [samples] with step timing (else unused: k)
-    rate: jax.Array       # reference samples per control step, this step (step timing; else 1)
 
 
 @struct.dataclass
@@ -436,7 +434,7 @@ class Episode:
         return EnvState(d=d, k=jnp.zeros((), jnp.int32), F=params.F0[0].reshape(2, 4),
                         dzmp=jnp.zeros(2, jnp.float32), r=z, done=jnp.zeros((), bool),
                         fell=jnp.zeros((), bool), dcm_int=jnp.zeros(2, jnp.float32),
-                        foot_off=jnp.zeros((2, 2), jnp.float32), kr=z, rate=jnp.ones((), jnp.float32))
+                        foot_off=jnp.zeros((2, 2), jnp.float32))
 
     def check_worlds(self, n: int, what: str) -> None:
         """ConfigError unless one program may step ``n`` episodes at once (``sim.warp_worlds``
@@ -446,19 +444,6 @@ class Episode:
                               f"episodes {what} steps at once")
 
     # ------------------------------------------------------------------ step
-    @property
-    def step_timing(self) -> bool:
-        """Whether the reference runs at its own rate (``controller.dcm.step_time_gain``)."""
-        cc = self.cfg.controller
-        return cc.stabiliser == "dcm" and cc.dcm.step_gain > 0 and cc.dcm.step_time_gain > 0
-
-    def ref_index(self, s: EnvState):
-        """The reference sample of the state's control step: ``s.k``, or with step timing its
-        reference time ``s.kr`` rounded (a lead over the plan, or a lag)."""
-        if not self.step_timing:
-            return s.k
-        return jnp.floor(s.kr + 0.5).astype(jnp.int32)
-
     def _fallen(self, d):
         c = self.cfg.fall
         zb = d.qpos[2]
@@ -470,9 +455,7 @@ class Episode:
     def step(self, params: EnvParams, s: EnvState, u, reward_fn: Callable):
         """One control step. u: (n,) compensation torques on the n compensation joints."""
         mx, sp, p, cc = self.mx, self.spec, params, self.cfg.controller
-        k = jnp.minimum(self.ref_index(s), self.horizon - 1)
-        timing = self.step_timing
-        rate = s.rate           # with step timing the reference's derivatives scale with it
+        k = jnp.minimum(s.k, self.horizon - 1)
         if self.warp:     # Warp exposes the position stages; the velocity stage is ours
             d = ctl.com_velocity(mx, mjx.com_pos(self.mx_sim, mjx.kinematics(self.mx_sim, s.d)))
         else:
@@ -497,18 +480,10 @@ class Episode:
         gains = ctl.Gains(kp=p.kp, kv=p.kv)
         mx_hat = p.hat.apply(mx)
         da, dcm_int, diag, foot_off = None, s.dcm_int, {}, s.foot_off
-        q0k, dq0k, ddq0k = p.q0[k], p.dq0[k], p.ddq0[k]
-        new_kr, new_rate = s.kr, s.rate
+        q0k, dq0k = p.q0[k], p.dq0[k]
         if cc.stabiliser == "dcm":
             com = stab.estimated_com(mx_hat, d)
             c_ref, cd_ref = p.com_ref[k], p.com_vel_ref[k]
-            if timing:
-                dq0k, ddq0k = dq0k * rate, ddq0k * rate ** 2
-                if cc.dcm.step_time_com == "plan":     # the CoM path keeps the plan's clock
-                    kc = jnp.minimum(s.k, self.horizon - 1)
-                    c_ref, cd_ref = p.com_ref[kc], p.com_vel_ref[kc]
-                else:
-                    cd_ref = cd_ref * rate
             if cc.dcm.step_gain > 0:
                 # step adjustment: the path (CoM / DCM reference) follows the soles' offsets by
                 # their planned share of the load; the swing sole's offset follows the DCM error
@@ -521,19 +496,8 @@ class Episode:
                 c_ref = c_ref + jnp.concatenate([shift, z1])
                 cd_ref = cd_ref + jnp.concatenate([shift_vel, z1])
                 e_xi = stab.dcm_error(self._omega, com[0][:2], com[1][:2], c_ref[:2], cd_ref[:2])
-                single = p.phase[k] == 0
-                target, excess = stab.landing_target(cc.dcm, s.foot_off, e_xi, 1 - sk)
-                left = p.ss_left[k] / rate if timing else p.ss_left[k]
-                foot_off = stab.step_offset(cc.dcm, s.foot_off, e_xi, 1 - sk, single, left,
-                                            target=target)
-                if timing:      # the next control step's rate and reference time
-                    lead = (s.kr - s.k.astype(s.kr.dtype)) * dt
-                    want = stab.step_rate(cc.dcm, excess, lead, single)
-                    lag = cc.dcm.step_time_lag
-                    new_rate = rate + (want - rate) * (min(1.0, dt / lag) if lag > 0 else 1.0)
-                    new_kr = s.kr + new_rate
-                    # q(t) = q0(τ(t)), τ̇ = rate: q̈ = q̈0 rate² + q̇0 ṙate
-                    ddq0k = ddq0k + p.dq0[k] * (new_rate - rate) / dt
+                foot_off = stab.step_offset(cc.dcm, s.foot_off, e_xi, 1 - sk, p.phase[k] == 0,
+                                            p.ss_left[k])
                 dq_leg, dv_leg = stab.leg_offset(sp, mx, d, foot_off - shift,
                                                  (foot_off - s.foot_off) / dt - shift_vel)
                 legs = jnp.asarray(sp.leg_index.reshape(-1))
@@ -545,9 +509,7 @@ class Episode:
                 c_ref, cd_ref, s.dcm_int, 1 - sk, p.phase[k] == 0, com=com)
             if cc.dcm.step_gain > 0:
                 diag = dict(diag, foot_off=foot_off)
-            if timing:
-                diag = dict(diag, ref_k=k, rate=rate)
-        p1 = ctl.computed_torque(sp, gains, mx, mx_hat, d, q0k, dq0k, ddq0k,
+        p1 = ctl.computed_torque(sp, gains, mx, mx_hat, d, q0k, dq0k, p.ddq0[k],
                                  in_contact, form=cc.form, contact_eps=cc.contact_eps,
                                  double_support=p.phase[k] == 1,
                                  stance=sk if cc.contacts == "stance" and cc.closed_form else None,
@@ -608,8 +570,7 @@ class Episode:
                       r=jnp.where(live, r, s.r), done=s.done | fell_now,
                       fell=s.fell | (fell_now & ~s.done),
                       dcm_int=jnp.where(live, dcm_int, s.dcm_int),
-                      foot_off=jnp.where(live, foot_off, s.foot_off),
-                      kr=jnp.where(live, new_kr, s.kr), rate=jnp.where(live, new_rate, s.rate))
+                      foot_off=jnp.where(live, foot_off, s.foot_off))
         return ns, out
 
     # ------------------------------------------------------------------ rollout
@@ -653,7 +614,7 @@ class Episode:
             else:
                 x = s.dzmp
                 if mode == "mean":
-                    u = jnp.where(decide, act(params, theta, x, self.ref_index(s)), u_prev)
+                    u = jnp.where(decide, act(params, theta, x, s.k), u_prev)
                     if zero_action is not None:
                         u = jnp.where(zero_action, 0.0, u)
                     g = psi0
@@ -661,8 +622,7 @@ class Episode:
                     sigma = sigma_fn(s.r)
                     eps = jax.random.normal(kk, (n_comp,), jnp.float32)
                     noise = eps if explore is None else explore * eps
-                    k_ref = self.ref_index(s)
-                    u_new, g = score_fn(lambda th, x: act(params, th, x, k_ref), theta, x, sigma,
+                    u_new, g = score_fn(lambda th, x: act(params, th, x, s.k), theta, x, sigma,
                                         eps, noise)
                     u = jnp.where(decide, u_new, u_prev)
                     g = jnp.where(decide, g, 0.0)

@@ -43,9 +43,6 @@ fourth, the stance-ankle CoP limit ``cop_limit``, acts on the torques:
   offsets act on the leg joints' references through the leg Jacobian (:func:`leg_offset`: each
   sole's offset from the shifted path), to first order; the sole's orientation and height keep
   the plan's.
-* **step timing** (``step_time_gain``, off by default): where the DCM error asks for a landing
-  point beyond the step adjustment's bounds, the reference runs faster than real time so that
-  the swing sole lands sooner (:func:`step_rate`); the lead is paid back afterwards.
 
 With ``stabiliser: none`` none of this is traced: the episode's program is the paper's CTC.
 """
@@ -115,47 +112,23 @@ def dcm_correction(sc, omega, dt, c, cd, c_ref, cd_ref, integ):
     return ddc, integ, dz
 
 
-def landing_target(sc, off, e_xi, swing):
-    """(target (2,), lateral excess) of the step adjustment: the swing sole's landing offset
-    ``step_keep`` × the stance sole's offset + ``step_gain`` e_xi, clipped (± ``step_max_x`` in
-    x, ``step_max_out`` outward of the plan, no more than ``step_max_in`` inward of the stance
-    sole's own offset), and how far [m] the unclipped lateral target lies beyond its bound: the
-    part of the DCM error this step cannot take up (what :func:`step_rate` answers)."""
+def step_offset(sc, off, e_xi, swing, single_support, left):
+    """The soles' landing offsets (2, 2) (world x, y from the plan's footsteps; FEET order)
+    after one control step: in single support the swing sole's offset moves toward
+    ``step_keep`` × the stance sole's offset + ``step_gain`` e_xi (clipped: ± ``step_max_x`` in
+    x, ``step_max_out`` outward of the plan, and no more than ``step_max_in`` inward of the
+    stance sole's own offset) by 1/``left`` of the way (``left``: control steps to touch-down,
+    ≥ 1), so that it arrives at touch-down; the stance sole's offset is held."""
     stance_off = off[1 - swing]
-    raw = sc.step_keep * stance_off + sc.step_gain * e_xi
+    target = sc.step_keep * stance_off + sc.step_gain * e_xi
     right = swing == 0                                   # the right sole's outside is −y
     lo = jnp.where(right, -sc.step_max_out, stance_off[1] - sc.step_max_in)
     hi = jnp.where(right, stance_off[1] + sc.step_max_in, sc.step_max_out)
-    y = jnp.clip(raw[1], lo, hi)
-    target = jnp.stack([jnp.clip(raw[0], -sc.step_max_x, sc.step_max_x), y])
-    return target, jnp.abs(raw[1] - y)
-
-
-def step_offset(sc, off, e_xi, swing, single_support, left, target=None):
-    """The soles' landing offsets (2, 2) (world x, y from the plan's footsteps; FEET order)
-    after one control step: in single support the swing sole's offset moves toward its
-    :func:`landing_target` by 1/``left`` of the way (``left``: control steps to touch-down,
-    ≥ 1), so that it arrives at touch-down; the stance sole's offset is held."""
-    if target is None:
-        target = landing_target(sc, off, e_xi, swing)[0]
+    target = jnp.stack([jnp.clip(target[0], -sc.step_max_x, sc.step_max_x),
+                        jnp.clip(target[1], lo, hi)])
     cur = off[swing]
-    new = cur + (target - cur) / jnp.maximum(left, 1.0).astype(off.dtype)
+    new = cur + (target - cur) / jnp.maximum(left, 1).astype(off.dtype)
     return jnp.where(single_support, off.at[swing].set(new), off)
-
-
-def step_rate(sc, excess, lead, single_support):
-    """The rate (reference samples per control step) the reference runs at next: step timing
-    adaptation (``step_time_gain``; Khadiv et al. 2016, step timing adjustment; Griffin et al.
-    2017, step timing from the capture point). In single support, where the landing target lies
-    ``excess`` [m] beyond what the step adjustment may reach, the whole reference (the swing
-    foot, the CoM path, the contact plan) runs faster, 1 + ``step_time_gain`` × excess, at most
-    ``step_time_max``, so that the swing sole lands sooner, before the DCM has run further off;
-    otherwise the lead ``lead`` [s] over the plan is paid back at 1 − lead / ``step_time_tau``
-    (no slower than ``step_time_min``), so that the walk returns to the plan's timing."""
-    up = 1.0 + jnp.minimum(sc.step_time_gain * jnp.maximum(excess - sc.step_time_dead, 0.0),
-                           sc.step_time_max - 1.0)
-    back = jnp.maximum(1.0 - lead / sc.step_time_tau, sc.step_time_min)
-    return jnp.where(single_support & (excess > sc.step_time_dead), up, back)
 
 
 def leg_offset(spec, mx, d, off, off_vel):
@@ -220,4 +193,4 @@ def stabiliser_acceleration(sc, idx: DcmIndices, omega, dt, mx_hat, d, q0, dq0, 
 
 
 __all__ = ["DcmIndices", "dcm_indices", "estimated_com", "dcm_error", "dcm_correction",
-           "stabiliser_acceleration", "landing_target", "step_offset", "step_rate", "leg_offset"]
+           "stabiliser_acceleration", "step_offset", "leg_offset"]

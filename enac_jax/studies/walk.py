@@ -114,20 +114,13 @@ def make_program(tr, mode: str, record: bool = False):
     def one(theta, p, key):
         _, R, st, fell, traj = ep.rollout(p, key, reward_fn, tr.apply, theta, mode=mode,
                                           record=True)
-        # the plan's sole forces at the sample each control step tracked (with step timing
-        # the reference runs at its own rate: controller.dcm.step_time_gain)
-        F0 = p.F0[traj["ref_k"]] if "ref_k" in traj else p.F0
-        dz, w = zmp.sole_zmp_errors(traj["F"], F0.reshape(H, 2, 4), sp.l1, sp.l2, sp.l3)
+        dz, w = zmp.sole_zmp_errors(traj["F"], p.F0.reshape(H, 2, 4), sp.l1, sp.l2, sp.l3)
         live = traj["live"].astype(jnp.float32)
         e2 = jnp.sum(w[..., None] * dz ** 2, axis=-2)            # (H, 2)
         # the combined CoP of both feet against that of F0 (whatever reward.zmp the ACTOR sees)
-        cop = zmp.zmp_error(traj["F"].reshape(H, 8), F0,
+        cop = zmp.zmp_error(traj["F"].reshape(H, 8), p.F0,
                             traj["sole_pts"][..., :2].reshape(H, 8, 2))
-        # the samples of the plan walked (its steps end at step_ends): the live control steps,
-        # or with step timing the reference sample reached
-        n_ref = (jnp.max(jnp.where(traj["live"], traj["ref_k"] + 1, 0)).astype(st.n.dtype)
-                 if "ref_k" in traj else st.n)
-        out = dict(n=st.n, n_ref=n_ref, fell=fell, sx2=jnp.sum(live * e2[:, 0]),
+        out = dict(n=st.n, fell=fell, sx2=jnp.sum(live * e2[:, 0]),
                    sy2=jnp.sum(live * e2[:, 1]), cx2=jnp.sum(live * cop[:, 0] ** 2),
                    cy2=jnp.sum(live * cop[:, 1] ** 2),
                    max_x=jnp.max(live * jnp.sqrt(e2[:, 0])),
@@ -170,7 +163,7 @@ def episode_rows(sums, seeds, ends) -> list[dict]:
     for i, seed in enumerate(seeds):
         rows.append(dict(
             seed=int(seed), fell=bool(s["fell"][i]),
-            steps_completed=int(np.searchsorted(ends, s["n_ref"][i], side="right")),
+            steps_completed=int(np.searchsorted(ends, s["n"][i], side="right")),
             zmp_rms_x_mm=float(np.sqrt(s["sx2"][i] / n[i]) * 1e3),
             zmp_rms_y_mm=float(np.sqrt(s["sy2"][i] / n[i]) * 1e3),
             zmp_max_x_mm=float(s["max_x"][i] * 1e3), zmp_max_y_mm=float(s["max_y"][i] * 1e3),
