@@ -140,8 +140,9 @@ def main(argv=None) -> int:
     # mujoco.mjx prints "Failed to import warp" on STDOUT when MuJoCo Warp is absent; keep
     # stdout for results (`enac-jax eval … > summary.json` must be valid JSON)
     import contextlib
+    import importlib
     with contextlib.redirect_stdout(sys.stderr):
-        import mujoco.mjx  # noqa: F401
+        importlib.import_module("mujoco.mjx")
     if argv[:1] == ["bench"]:          # pass every flag through to benchmarks/throughput.py
         import runpy
         sys.argv = ["throughput.py"] + argv[1:]
