@@ -163,6 +163,13 @@ class StabiliserConfig:
     step_max_x: float = f(0.0, lo=0.0, hi=0.3)
     step_max_out: float = f(0.06, lo=0.0, hi=0.3)
     step_max_in: float = f(0.01, lo=0.0, hi=0.1)
+    # double support (form hybrid, contacts stance, closed_form): "planned", the contact wrench
+    # split between the soles as the plan's F0 has it, the nearest split the base rows allow, each
+    # ankle within cop_limit (controller.double_support_torque); "measured", eq. (3) with the sole
+    # forces the feet push (the hybrid form without the stabiliser). Planned: 20-step walks on
+    # the 32 held-out seeds 0 falls instead of 1, per-sole ZMP RMS 13.5 / 6.9 mm instead of
+    # 21.8 / 7.9 (RESULTS §10)
+    ds_split: Literal["measured", "planned"] = "planned"
 
 
 @dataclass(frozen=True)
@@ -575,6 +582,10 @@ def _cross_checks(cfg: Config) -> None:
                                                                  and cc.closed_form):
         raise ConfigError("controller.dcm.cop_limit: needs controller.contacts stance and "
                           "controller.closed_form true (or cop_limit 0)")
+    if (cc.stabiliser == "dcm" and cc.dcm.ds_split == "planned"
+            and not (cc.form == "hybrid" and cc.contacts == "stance" and cc.closed_form)):
+        raise ConfigError("controller.dcm.ds_split: planned needs controller.form hybrid, "
+                          "contacts stance and closed_form true (or ds_split measured)")
     if cc.stabiliser == "dcm" and cc.dcm.yaw_limit > 0 and cc.dcm.cop_limit <= 0:
         raise ConfigError("controller.dcm.yaw_limit: acts with the CoP limit; needs "
                           "controller.dcm.cop_limit > 0 (or yaw_limit 0)")

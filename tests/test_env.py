@@ -132,3 +132,78 @@ def test_stance_closed_form_equals_projector(episode):
     x = np.linalg.solve(np.hstack([St, np.vstack([jp, jr]).T]), b)
     np.testing.assert_allclose(fast, x[:m.nu], rtol=1e-8, atol=1e-8 * np.abs(x).max())
     np.testing.assert_allclose(slow, fast, rtol=1e-5, atol=1e-5 * np.abs(fast).max())
+
+
+def test_double_support_split_is_the_nearest_planned_wrench(episode):
+    """Double support with the plan's split (controller.double_support_torque) = numpy's
+    solution of the equality-constrained least squares min (λ−λp)ᵀW(λ−λp), Jbᵀλ = b_base (KKT,
+    float64, MuJoCo C's sole Jacobians), λp each sole's F0 as a vertical force at the CoP of its
+    sensing points; and with the CoP box, each ankle's torques are those of its sole's wrench
+    with the CoP clamped into the box, the other joints' unchanged."""
+    m, sp, ref = episode.mj_model, episode.spec, episode.ref
+    ds = np.flatnonzero(np.asarray(ref.phase) == 1)
+    i = int(ds[len(ds) // 2])
+    rng = np.random.default_rng(2)
+    q = ref.q0[i].copy()
+    q[7:] += rng.normal(0, 0.03, m.nq - 7)
+    v = ref.dq0[i] + rng.normal(0, 0.2, m.nv)
+    F0 = np.asarray(ref.F0[i], np.float64)                       # (2, 4)
+    assert np.all(F0.sum(axis=1) > 1.0)                          # both soles planned to push
+    box = (np.array([-0.02, -0.015]), np.array([0.03, 0.015]))
+    with jax.enable_x64(True):
+        mx = mjx.put_model(m)
+        mxh = mjx.put_model(episode.estimated_mj_model())
+        g = controller.Gains(kp=jnp.asarray(episode.gains.kp), kv=jnp.asarray(episode.gains.kv))
+        r3 = tuple(jnp.asarray(x[i]) for x in (ref.q0, ref.dq0, ref.ddq0))
+
+        @jax.jit
+        def run(q, v):
+            d = mjx.make_data(mx).replace(qpos=q, qvel=v)
+            d = mjx.fwd_velocity(mx, mjx.fwd_position(mx, d))
+            a = controller.desired_acceleration(sp, g, d.qpos, d.qvel, *r3)
+            b = controller.estimated_rne(mxh, d, a)[0]
+            F = jnp.asarray(F0)
+            return (b, controller.double_support_torque(sp, mx, d, b, F),
+                    controller.double_support_torque(sp, mx, d, b, F, tuple(map(jnp.asarray, box))))
+        b, tau, tau_box = (np.asarray(x) for x in run(jnp.asarray(q), jnp.asarray(v)))
+        assert tau.dtype == np.float64
+    dc = mujoco.MjData(m)
+    dc.qpos[:], dc.qvel[:] = q, v
+    mujoco.mj_forward(m, dc)
+    J, lp, R = [], [], []
+    for j in range(2):
+        jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        site = int(sp.sole_sites[j])
+        mujoco.mj_jac(m, dc, jp, jr, dc.site_xpos[site], int(sp.foot_bodies[j]))
+        J.append(np.vstack([jp, jr]))
+        Rj = dc.site_xmat[site].reshape(3, 3)
+        R.append(Rj)
+        cop = (F0[j] @ np.asarray(sp.sole_offsets)) / F0[j].sum()
+        r = Rj @ np.array([cop[0], cop[1], 0.0])
+        f = np.array([0.0, 0.0, F0[j].sum()])
+        lp.append(np.concatenate([f, np.cross(r, f)]))
+    Jc, lp = np.vstack(J), np.concatenate(lp)
+    Jb = Jc[:, :6]
+    W = np.diag(np.tile([1.0, 1.0, 1.0, 0.05 ** -2, 0.05 ** -2, 0.05 ** -2], 2))
+    kkt = np.block([[W, Jb], [Jb.T, np.zeros((6, 6))]])
+    lam = np.linalg.solve(kkt, np.concatenate([W @ lp, b[:6]]))[:12]
+    dof = np.asarray(sp.joint_dof)
+    want = b[dof] - Jc[:, dof].T @ lam
+    scale = np.abs(want).max()
+    np.testing.assert_allclose(tau, want, rtol=1e-8, atol=1e-9 * scale)
+    # the equations of motion hold with this λ: Sᵀτ + Jcᵀλ = b, every row
+    St = np.zeros((m.nv, m.nu))
+    St[dof, np.arange(m.nu)] = 1.0
+    np.testing.assert_allclose(St @ tau + Jc.T @ lam, b, atol=1e-8 * np.abs(b).max())
+    # the CoP box: each sole's ankle pitch/roll torques from its wrench with the CoP clamped
+    want_box = want.copy()
+    for j in range(2):
+        f, t = lam[6 * j:6 * j + 3], lam[6 * j + 3:6 * j + 6]
+        cop_w = np.array([-t[1] / f[2], t[0] / f[2], 0.0])
+        cl = R[j] @ np.concatenate([np.clip((R[j].T @ cop_w)[:2], *box), [(R[j].T @ cop_w)[2]]])
+        lc = lam.copy()
+        lc[6 * j + 3:6 * j + 6] = [cl[1] * f[2], -cl[0] * f[2], t[2]]
+        ankle = np.asarray(sp.leg_index[j, 4:6])
+        want_box[ankle] = (b[dof] - Jc[:, dof].T @ lc)[ankle]
+    np.testing.assert_allclose(tau_box, want_box, rtol=1e-8, atol=1e-9 * scale)
+    assert not np.allclose(tau_box, tau)           # the box binds at this sample

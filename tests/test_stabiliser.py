@@ -112,8 +112,11 @@ def test_config_keys():
         config.load("quick", ["controller.dcm.bogus=1"])
     with pytest.raises(config.ConfigError, match=r"^controller\.dcm\.cop_limit: needs"):
         config.load("quick", ["controller.stabiliser=dcm", "controller.contacts=reference"])
+    with pytest.raises(config.ConfigError, match=r"^controller\.dcm\.ds_split: planned needs"):
+        config.load("quick", ["controller.stabiliser=dcm", "controller.contacts=reference",
+                              "controller.dcm.cop_limit=0"])
     config.load("quick", ["controller.stabiliser=dcm", "controller.contacts=reference",
-                          "controller.dcm.cop_limit=0"])
+                          "controller.dcm.cop_limit=0", "controller.dcm.ds_split=measured"])
     config.load("quick", ["controller.contacts=reference"])      # none: the dcm keys unread
 
 

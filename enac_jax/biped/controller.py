@@ -356,10 +356,57 @@ def stance_torque(spec: RobotSpec, mx, d, b, stance: int, cop_box=None, yaw=None
     return tau
 
 
+def double_support_torque(spec: RobotSpec, mx, d, b, F0, cop_box=None, arm: float = 0.05):
+    """The joint torques of double support with the contact wrench split as planned, in closed
+    form: the wrench-distribution step of task-space walking controllers (Kajita et al. 2010,
+    the ZMP distributor; Caron et al. 2019, lipm_walking_controller's double-support wrench
+    distribution QP), here as its equality-constrained least-squares special case.
+
+    Both soles are rigid contacts: Sᵀτ + Jcᵀλ = b with λ = (λ_right, λ_left), each a wrench
+    (force, moment about the sole site; world) on the robot. The six base rows Jbᵀλ = b_base fix
+    the total contact wrench; the split between the feet is free (the closed chain's internal
+    wrench), and the measured-force form (eq. (3)) leaves it to whatever the feet happen to push.
+    Here λ is the wrench nearest to the plan's, λ_p (each sole's F0 as a vertical force at its
+    own planned CoP), that the base rows allow:
+
+        λ = λ_p + W⁻¹ Jb (Jbᵀ W⁻¹ Jb)⁻¹ (b_base − Jbᵀ λ_p),   W = diag(1, 1, 1, arm⁻², arm⁻², arm⁻²)
+
+    (moments weighted as forces at the lever ``arm`` [m], so a ZMP the base rows ask for away from
+    the plan's is taken up by the split of the vertical forces before the soles' CoPs move);
+    then τ = b_joints − Jjᵀλ. With ``cop_box`` each ankle's pitch and roll torques are those of
+    its sole's wrench with the CoP clamped into the box (:func:`clamp_cop`), as in single
+    support. F0: (2, 4) the plan's sensing-point forces of this sample (FEET order)."""
+    off = jnp.asarray(spec.sole_offsets, b.dtype)                     # (4, 2), sole frame
+    J, lam_p = [], []
+    for j in range(2):
+        site = int(spec.sole_sites[j])
+        jp_, jr = mjx.jac(mx, d, d.site_xpos[site], int(spec.foot_bodies[j]))
+        J.append(jnp.concatenate([jp_.T, jr.T], axis=0))             # (6, nv)
+        fz = jnp.sum(F0[j])
+        c = (F0[j] @ off) / jnp.maximum(fz, 1e-6)                     # planned CoP (2,)
+        r = d.site_xmat[site] @ jnp.concatenate([c, jnp.zeros(1, b.dtype)])
+        f = jnp.stack([jnp.zeros((), b.dtype), jnp.zeros((), b.dtype), fz])
+        lam_p.append(jnp.concatenate([f, jnp.cross(r, f)]))
+    Jc, lp = jnp.concatenate(J, axis=0), jnp.concatenate(lam_p)      # (12, nv), (12,)
+    Jb = Jc[:, :6]
+    winv = jnp.tile(jnp.asarray([1.0, 1.0, 1.0, arm ** 2, arm ** 2, arm ** 2], b.dtype), 2)
+    M = (Jb.T * winv) @ Jb                                             # Jbᵀ W⁻¹ Jb (6, 6)
+    lam = lp + winv * (Jb @ jnp.linalg.solve(M, b[:6] - Jb.T @ lp))
+    dof = jnp.asarray(spec.joint_dof)
+    tau = b[dof] - Jc[:, dof].T @ lam
+    if cop_box is not None:
+        for j in range(2):
+            lj = clamp_cop(lam[6 * j:6 * j + 6], d.site_xmat[int(spec.sole_sites[j])], cop_box)
+            lam_c = lam.at[6 * j:6 * j + 6].set(lj)
+            ankle = jnp.asarray(spec.leg_index[j, 4:6])
+            tau = tau.at[ankle].set((b[dof] - Jc[:, dof].T @ lam_c)[ankle])
+    return tau
+
+
 def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0, in_contact,
                     form: str = "projected", ridge: float = 1e-6, contact_eps: float = 1e-9,
                     double_support=False, stance: int | None = None, da=None, cop_box=None,
-                    yaw=None):
+                    yaw=None, ds_F0=None):
     """P1 (nu,) in actuator order, before the torque limits. ``d``: fresh kinematics.
 
     stance: a static sole index when exactly that sole is the rigid contact of the projected
@@ -370,7 +417,10 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
 
     da: an acceleration correction (nv,) added to a* (the balance feedback of
     :mod:`enac_jax.biped.stabiliser`); None: a* alone. cop_box: the closed-form stance rows'
-    CoP limit, yaw its yaw-moment limit (:func:`stance_torque`).
+    CoP limit, yaw its yaw-moment limit (:func:`stance_torque`). ds_F0: the plan's sole forces
+    (2, 4) of this sample: with ``stance`` and form ``hybrid``, double support then takes
+    :func:`double_support_torque` (the planned split) instead of eq. (3) with the measured
+    forces.
     """
     a = desired_acceleration(spec, gains, d.qpos, d.qvel, q0, dq0, ddq0)
     if da is not None:
@@ -388,7 +438,10 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
         else:
             projected = jnp.where(stance == 0, stance_torque(spec, mx, d, b, 0, cop_box, yaw),
                                   stance_torque(spec, mx, d, b, 1, cop_box, yaw))
-        return jnp.where(double_support, paper, projected) if form == "hybrid" else projected
+        if form != "hybrid":
+            return projected
+        ds = paper if ds_F0 is None else double_support_torque(spec, mx, d, b, ds_F0, cop_box)
+        return jnp.where(double_support, ds, projected)
     # in_contact: a weight in [0, 1] per sole; rows are scaled by it and the projector is
     # regularised, P = I − Jcᵀ(JcJcᵀ + εI)⁻¹Jc, so a sole fades in continuously (ε = 1e-9: exact)
     Jc = contact_jacobian(spec, mx, d, in_contact)
@@ -407,4 +460,4 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
 
 __all__ = ["EstimatedInertia", "estimated_inertia", "perturbed_inertia", "make_gains", "computed_torque",
            "estimated_rne", "position_error", "desired_acceleration", "contact_jacobian",
-           "stance_torque", "clamp_cop", "clamp_yaw"]
+           "stance_torque", "double_support_torque", "clamp_cop", "clamp_yaw"]

@@ -265,6 +265,9 @@ class Episode:
         self.dynamic_stance = bool(np.any(st_k != self.stance))
         self._weight = float(self.spec.mass * 9.81)
         self._cop_box = self._yaw = None
+        # double support with the plan's wrench split (controller.dcm.ds_split: planned)
+        self._ds_planned = (cfg.controller.stabiliser == "dcm"
+                            and cfg.controller.dcm.ds_split == "planned")
         if cfg.controller.stabiliser == "dcm":
             self._dcm_idx = stab.dcm_indices(m, self.spec)
             self._omega = float(np.sqrt(stab.G / cfg.gait.com_height))
@@ -513,7 +516,8 @@ class Episode:
                                  in_contact, form=cc.form, contact_eps=cc.contact_eps,
                                  double_support=p.phase[k] == 1,
                                  stance=sk if cc.contacts == "stance" and cc.closed_form else None,
-                                 da=da, cop_box=self._cop_box, yaw=self._yaw)
+                                 da=da, cop_box=self._cop_box, yaw=self._yaw,
+                                 ds_F0=p.F0[k].reshape(2, 4) if self._ds_planned else None)
         tau = p1.at[jnp.asarray(sp.comp_index)].add(u)
         tau = jnp.clip(tau, -p.torque_limit, p.torque_limit)
         on = (s.k >= p.push_window[0]) & (s.k < p.push_window[1])
