@@ -44,6 +44,13 @@ fourth, the stance-ankle CoP limit ``cop_limit``, acts on the torques:
   sole's offset from the shifted path), to first order; the sole's orientation and height keep
   the plan's.
 
+* **double-support wrench split** (``ds_split: planned``, :func:`enac_jax.biped.controller.
+  double_support_torque`): in double support the contact wrench is split between the soles as
+  the plan's F0 has it (each sole's planned load at its planned CoP), the nearest split the base
+  rows allow, each ankle within the CoP limit; without it the hybrid form takes the measured sole
+  forces as given (eq. (3)), and the feet settle on a split of their own (the trailing sole
+  carrying 62 % instead of 50 %, the leading sole's CoP 49 mm ahead of its plan: RESULTS §10).
+
 With ``stabiliser: none`` none of this is traced: the episode's program is the paper's CTC.
 """
 from __future__ import annotations
