@@ -28,8 +28,9 @@ reward:
   y_medium: 0.012
   y_huge: 0.025
 actor:
-  # the sets' ±1 at ±20 mm (x) and ±10 mm (y): the per-sole errors the stabilised CTC leaves
-  # (RMS ≈ 22 mm x, 10 mm y over 4-step walks)
+  # the sets' ±1 at ±20 mm (x) and ±10 mm (y): the per-sole errors the stabilised CTC left
+  # before the planned double-support split (RMS ≈ 22 mm x, 10 mm y over 4-step walks); on that
+  # split (13.5 / 6.9 mm over 20 steps) ±13 / ±7 mm (75 / 150) learned no better (RESULTS §10)
   input_scale_x: 50.0
   input_scale_y: 100.0
 # ENAC with its search noise in θ, the δ in mirrored pairs on one drawn start and model (the
