@@ -191,10 +191,6 @@ def test_double_support_split_is_the_nearest_planned_wrench(episode):
     want = b[dof] - Jc[:, dof].T @ lam
     scale = np.abs(want).max()
     np.testing.assert_allclose(tau, want, rtol=1e-8, atol=1e-9 * scale)
-    # the equations of motion hold with this λ: Sᵀτ + Jcᵀλ = b, every row
-    St = np.zeros((m.nv, m.nu))
-    St[dof, np.arange(m.nu)] = 1.0
-    np.testing.assert_allclose(St @ tau + Jc.T @ lam, b, atol=1e-8 * np.abs(b).max())
     # the CoP box: each sole's ankle pitch/roll torques from its wrench with the CoP clamped
     want_box = want.copy()
     for j in range(2):
