@@ -377,17 +377,15 @@ def double_support_torque(spec: RobotSpec, mx, d, b, F0, cop_box=None, arm: floa
     its sole's wrench with the CoP clamped into the box (:func:`clamp_cop`), as in single
     support. F0: (2, 4) the plan's sensing-point forces of this sample (FEET order)."""
     off = jnp.asarray(spec.sole_offsets, b.dtype)                     # (4, 2), sole frame
-    J, lam_p = [], []
+    lam_p = []
     for j in range(2):
-        site = int(spec.sole_sites[j])
-        jp_, jr = mjx.jac(mx, d, d.site_xpos[site], int(spec.foot_bodies[j]))
-        J.append(jnp.concatenate([jp_.T, jr.T], axis=0))             # (6, nv)
         fz = jnp.sum(F0[j])
         c = (F0[j] @ off) / jnp.maximum(fz, 1e-6)                     # planned CoP (2,)
-        r = d.site_xmat[site] @ jnp.concatenate([c, jnp.zeros(1, b.dtype)])
+        r = d.site_xmat[int(spec.sole_sites[j])] @ jnp.concatenate([c, jnp.zeros(1, b.dtype)])
         f = jnp.stack([jnp.zeros((), b.dtype), jnp.zeros((), b.dtype), fz])
         lam_p.append(jnp.concatenate([f, jnp.cross(r, f)]))
-    Jc, lp = jnp.concatenate(J, axis=0), jnp.concatenate(lam_p)      # (12, nv), (12,)
+    Jc = contact_jacobian(spec, mx, d, jnp.ones(2, b.dtype))         # (12, nv), both soles
+    lp = jnp.concatenate(lam_p)                                        # (12,)
     Jb = Jc[:, :6]
     winv = jnp.tile(jnp.asarray([1.0, 1.0, 1.0, arm ** 2, arm ** 2, arm ** 2], b.dtype), 2)
     M = (Jb.T * winv) @ Jb                                             # Jbᵀ W⁻¹ Jb (6, 6)
