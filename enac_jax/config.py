@@ -233,7 +233,8 @@ class ActorConfig:
     input_scale_y: float = f(50.0, lo=0.0, lo_open=True)
     torque_scale: float = f(1.0, lo=0.0, lo_open=True)     # N·m per unit consequent
     # multi-step windows (gait.window_steps > 1): on a step whose stance sole is not the first
-    # step's, the ACTOR sees (Δx, −Δy) and its torques go to the mirrored joints (right_* ↔ left_*),
+    # step's, the ACTOR sees (Δx, −Δy) and its torques go to the mirrored joints (right_* ↔ left_*;
+    # a roll or yaw torque with its sign changed),
     # so a compensator trained on one stance leg acts the same way on the other
     mirror: bool = True
     # a learned feedforward on top of the ACTOR (0: none, the paper's ACTOR alone): B triangular
@@ -243,6 +244,12 @@ class ActorConfig:
     # With the same initial deviation in every episode, this is what the error left by the
     # ZMP-fed ACTOR needs (benchmarks/RESULTS.md §2)
     time_basis: int = f(0, lo=0, hi=256)
+    # the compensator in double support (gait phase 1): "shared", the one ACTOR of both phases
+    # (the paper's); "own", a second set of ACTOR parameters for double support (θ = [single
+    # support's, double support's, feedforward], both starting at zero output); "none", no
+    # compensation in double support. In a walk the soles swap roles at lift-off, so in double
+    # support the landed foot takes the torques learned for the swing leg
+    double_support: Literal["shared", "own", "none"] = "shared"
 
 
 @dataclass(frozen=True)

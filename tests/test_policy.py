@@ -223,3 +223,84 @@ def test_time_basis_every_step_mirrored():
             want = u if step == 0 else u[perm]
             np.testing.assert_allclose(np.asarray(act(ep.params, th, jnp.asarray(x), k)), want,
                                        rtol=1e-5, atol=1e-6)
+
+
+def test_mirror_sign_gives_the_mirror_image_motion():
+    """actor.mirror with roll joints among the compensation joints: a torque on a right joint and
+    mirror_sign × that torque on its left partner accelerate the free-floating robot (MuJoCo C,
+    float64, off the floor, at the symmetric qpos0) into mirror images of each other under
+    y → −y: the base's linear acceleration reflected (M a), its angular one as a pseudovector
+    (−M ω̇); the pitch joints keep their sign, the roll joints flip it."""
+    import mujoco
+    from enac_jax import config
+    from enac_jax.biped.episode import Episode
+
+    joints = ["right_hip_pitch", "right_knee", "right_ankle_pitch", "left_hip_pitch", "left_knee",
+              "left_ankle_pitch", "right_hip_roll", "left_hip_roll", "right_ankle_roll",
+              "left_ankle_roll"]
+    ep = Episode(config.load("quick", ["model.compensation_joints=[" + ", ".join(joints) + "]"]))
+    perm, sign = ep.mirror_perm(), np.asarray(ep.mirror_sign())
+    assert list(sign) == [1.0] * 6 + [-1.0] * 4
+    m = ep.mj_model
+    d = mujoco.MjData(m)
+    M = np.array([1.0, -1.0, 1.0])
+
+    def base_acc(tau_act):
+        d.qpos[:] = m.qpos0
+        d.qpos[2] += 1.0                                  # no contact
+        d.qvel[:] = 0.0
+        d.ctrl[:] = tau_act
+        mujoco.mj_forward(m, d)
+        return d.qacc[:3].copy(), d.qacc[3:6].copy()     # linear (world), angular (body = world)
+
+    lin0, ang0 = base_acc(np.zeros(m.nu))
+    for i in range(len(joints)):
+        tau = np.zeros(m.nu)
+        tau[ep.spec.comp_index[i]] = 0.5
+        lin_r, ang_r = (a - b for a, b in zip(base_acc(tau), (lin0, ang0)))
+        tau = np.zeros(m.nu)
+        tau[ep.spec.comp_index[perm[i]]] = 0.5 * sign[i]
+        lin_l, ang_l = (a - b for a, b in zip(base_acc(tau), (lin0, ang0)))
+        scale = np.linalg.norm(np.concatenate([lin_r, ang_r]))
+        assert scale > 1e-3, joints[i]
+        np.testing.assert_allclose(lin_l, M * lin_r, atol=1e-3 * scale)
+        np.testing.assert_allclose(ang_l, -M * ang_r, atol=1e-3 * scale)
+
+
+def test_double_support_parameters_of_their_own():
+    """actor.double_support own: in double support (params.phase 1) the ACTOR runs on θ's second
+    half, in single support on its first; none: no torques in double support; both mirrored on
+    the other stance leg like the shared ACTOR (eager, no MJX compile)."""
+    from enac_jax import config
+    from enac_jax.biped.episode import Episode
+    from enac_jax.run.trainer import build_actor
+
+    n = 6
+    toy = lambda t, x: t[:n] * x[0] + t[n:2 * n] * x[1]
+    lin = np.arange(1.0, n + 1.0, dtype=np.float32)
+    a_ss, b_ss = lin, lin[::-1]
+    a_ds, b_ds = -3.0 * lin, 0.5 * lin
+    x = np.asarray([0.01, -0.004], np.float32)
+    for mode in ("own", "none"):
+        cfg = config.load("quick", [f"actor.double_support={mode}", "actor.time_basis=0",
+                                    "gait.window_steps=2",
+                                    "gait.n_steps=7"])
+        assert build_actor(cfg)[1].shape[0] == (340 if mode == "own" else 170)
+        ep = Episode(cfg)
+        act = ep.policy(toy)
+        parts = [a_ss, b_ss] + ([a_ds, b_ds] if mode == "own" else [])
+        th = jnp.asarray(np.concatenate(parts))
+        phase, stance = np.asarray(ep.params.phase), np.asarray(ep.params.stance)
+        perm, sign = ep.mirror_perm(), np.asarray(ep.mirror_sign())
+        ks = [int(np.flatnonzero((phase == ph) & (stance == st))[j])
+              for ph in (0, 1) for st in (0, 1) for j in (0, -1)]
+        for k in ks:
+            mir = stance[k] != stance[0]
+            xs = x * np.asarray([1.0, -1.0], np.float32) if mir else x
+            if phase[k] == 0:
+                u = a_ss * xs[0] + b_ss * xs[1]
+            else:
+                u = a_ds * xs[0] + b_ds * xs[1] if mode == "own" else np.zeros(n, np.float32)
+            want = u[perm] * sign if mir else u
+            np.testing.assert_allclose(np.asarray(act(ep.params, th, jnp.asarray(x), k)), want,
+                                       rtol=1e-5, atol=1e-7)

@@ -354,33 +354,71 @@ class Episode:
         return (self.params if params is None else params).hat.to_mujoco(self.mj_model)
 
     def mirror_perm(self):
-        """Index permutation of the compensation torques swapping right_* and left_*."""
+        """Index permutation (numpy) of the compensation torques swapping right_* and left_*."""
         names = list(self.spec.comp_names)
         swap = lambda n: ("left_" + n[6:] if n.startswith("right_") else
                           "right_" + n[5:] if n.startswith("left_") else n)
         try:
-            return jnp.asarray([names.index(swap(n)) for n in names])
+            return np.asarray([names.index(swap(n)) for n in names])
         except ValueError:
             raise ConfigError("actor.mirror: model.compensation_joints must pair right_*/left_* "
                               "joints (or set actor.mirror=false)") from None
 
+    def mirror_sign(self):
+        """(n,) ±1 per compensation torque under the mirror of :meth:`mirror_perm`: the reflection
+        y → −y takes a rotation about a joint's axis a to one about −M a (M = diag(1, −1, 1); an
+        angular velocity is a pseudovector), so the torque keeps its sign where the partner
+        joint's axis is −M a (pitch: y axes) and flips where it is M a (roll, yaw: x, z axes).
+        The axes are the world axes at the model's qpos0."""
+        m = self.mj_model
+        d = mujoco.MjData(m)
+        mujoco.mj_kinematics(m, d)
+        names = list(self.spec.comp_names)
+        perm = self.mirror_perm()
+        axis = lambda n: d.xaxis[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)]
+        M = np.array([1.0, -1.0, 1.0])
+        sign = []
+        for i, n in enumerate(names):
+            a, b = axis(n), axis(names[int(perm[i])])
+            s = float(np.dot(b, -M * a))
+            if abs(abs(s) - 1.0) > 1e-6:
+                raise ConfigError(f"actor.mirror: {n} and {names[int(perm[i])]} are not mirror "
+                                  "images of each other (or set actor.mirror=false)")
+            sign.append(np.sign(s))
+        return jnp.asarray(np.array(sign), jnp.float32)
+
     def policy(self, actor_apply):
         """act(params, θ, x, k): the ACTOR at control step k, plus the feedforward of
         ``actor.time_basis``. Multi-step windows with ``actor.mirror``: on a step whose stance
-        sole is not the first step's, the input is (Δx, −Δy) and the six torques are swapped
-        right_* ↔ left_*; otherwise (and always in a one-step window) it is ``actor_apply(θ, x)``.
+        sole is not the first step's, the input is (Δx, −Δy) and the torques are swapped
+        right_* ↔ left_* (roll and yaw torques with their sign changed: :meth:`mirror_sign`); otherwise (and always in a one-step window) it is ``actor_apply(θ, x)``.
         With ``actor.time_basis`` B > 0 the last B × n entries of θ are feedforward weights W
         (B, n) (:func:`enac_jax.run.trainer.build_actor` keeps them out of the ACTOR's part), and
         φ(k) W (:func:`enac_jax.learn.policy.time_basis`) is added to the ACTOR's torques before
         the mirror: the functions span each step of the window (a step runs from the lift-off
         where ``params.stance`` changes to the next), so one W is the feedforward of every step,
-        mirrored like the ACTOR on the other stance leg."""
+        mirrored like the ACTOR on the other stance leg. ``actor.double_support``: in double
+        support (``params.phase`` 1) the ACTOR's second parameter set ("own"; θ = [single
+        support's, double support's, feedforward]) or no ACTOR ("none")."""
         B = int(self.cfg.actor.time_basis)
         n, H = len(self.spec.comp_index), self.horizon
+        ds_mode = self.cfg.actor.double_support
+        if ds_mode != "shared":
+            phase_apply = actor_apply
+
+            def actor_apply(th, x, k, params):
+                ds = params.phase[jnp.minimum(k, H - 1)] == 1
+                if ds_mode == "none":
+                    return jnp.where(ds, 0.0, phase_apply(th, x))
+                half = (th.shape[0] - B * n) // 2
+                return jnp.where(ds, phase_apply(th[half:2 * half], x), phase_apply(th[:half], x))
+        else:
+            shared_apply = actor_apply
+            actor_apply = lambda th, x, k, params: shared_apply(th, x)
         if B == 0:
-            u_of = lambda params, th, x, k: actor_apply(th, x)
+            u_of = lambda params, th, x, k: actor_apply(th, x, k, params)
         elif not self.dynamic_stance:
-            u_of = lambda params, th, x, k: (actor_apply(th, x)
+            u_of = lambda params, th, x, k: (actor_apply(th, x, k, params)
                                              + time_basis(k, H, B) @ th[-B * n:].reshape(B, n))
         else:
             idx = jnp.arange(H)
@@ -391,15 +429,16 @@ class Episode:
                 k0 = jnp.max(jnp.where(start & (idx <= k), idx, 0))
                 k1 = jnp.min(jnp.where(start & (idx > k), idx, H))
                 phi = time_basis(k - k0, k1 - k0, B)
-                return actor_apply(th, x) + phi @ th[-B * n:].reshape(B, n)
+                return actor_apply(th, x, k, params) + phi @ th[-B * n:].reshape(B, n)
         if not (self.dynamic_stance and self.cfg.actor.mirror):
             return u_of
         perm, flip = self.mirror_perm(), jnp.asarray([1.0, -1.0], jnp.float32)
+        sign = self.mirror_sign()
 
         def act(params, th, x, k):
             mir = params.stance[jnp.minimum(k, self.horizon - 1)] != self.stance
             u = u_of(params, th, jnp.where(mir, x * flip, x), k)
-            return jnp.where(mir, u[perm], u)
+            return jnp.where(mir, u[perm] * sign, u)
         return act
 
     # ------------------------------------------------------------------ reset

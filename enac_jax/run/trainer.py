@@ -104,17 +104,20 @@ def build_actor(cfg: Config):
     70 (25 × 2 synergy amplitudes mapped to the 6 joints by the fuzzy "paper" layout's fixed
     synergy matrix).  Both start as "no compensation" (zero output).  ``actor.time_basis``
     B > 0 appends B × n feedforward weights (zeros) to θ: apply then evaluates the ACTOR on its
-    own part, and :meth:`Episode.policy` adds Σ_j φ_j(k) W_j.
+    own part, and :meth:`Episode.policy` adds Σ_j φ_j(k) W_j. ``actor.double_support`` "own"
+    puts a second copy of the ACTOR's parameters (double support's) before the feedforward.
     """
     module, theta0, unravel, apply = _build_actor(cfg)
     B = cfg.actor.time_basis
-    if B == 0:
+    own = cfg.actor.double_support == "own"
+    if B == 0 and not own:
         return module, theta0, unravel, apply
-    # actor.time_basis: B × n feedforward weights after the ACTOR's parameters; the ACTOR sees
-    # its own part, the episode's policy adds the feedforward (Episode.policy)
+    # actor.double_support own: the double-support ACTOR's parameters after single support's;
+    # actor.time_basis: B × n feedforward weights after those. apply sees the (first) ACTOR's
+    # part; Episode.policy picks the phase's part and adds the feedforward
     ka = int(theta0.shape[0])
     n_comp = len(cfg.model.compensation_joints)
-    theta0 = jnp.concatenate([theta0, jnp.zeros(B * n_comp, theta0.dtype)])
+    theta0 = jnp.concatenate([theta0] * (2 if own else 1) + [jnp.zeros(B * n_comp, theta0.dtype)])
     return module, theta0, unravel, lambda th, x: apply(th[:ka], x)
 
 
