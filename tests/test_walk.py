@@ -163,6 +163,17 @@ def test_stabilised_walk_and_per_sole_metric(walked):
              - np.einsum("tn,tnk->tk", F0m, P) / F0m.sum(1, keepdims=True))
         np.testing.assert_allclose([r["cop_rms_x_mm"], r["cop_rms_y_mm"]],
                                    np.sqrt((c ** 2).mean(axis=0)) * 1e3, rtol=2e-4)
+    # zmp_rms_by_phase_mm: the same errors pooled over both episodes, split by the gait phase
+    dzs = [_eq2_numpy(np.asarray(out["F"][i], np.float64), F0, ep.spec.sole_offsets)
+           for i in range(len(rows))]
+    e2 = np.concatenate([(w[..., None] * dz ** 2).sum(axis=1) for dz, w in dzs])
+    phase = np.tile(np.asarray(ep.ref.phase), len(rows))
+    by = walk.phase_rms(out)
+    for name, ph in (("single", 0), ("double", 1)):
+        np.testing.assert_allclose(by[name], np.sqrt(e2[phase == ph].mean(axis=0)) * 1e3,
+                                   rtol=2e-4)
+    assert by["double_fraction"] == pytest.approx(np.mean(phase == 1))
+    assert 0.1 < by["double_fraction"] < 0.3
     s = walk.summary(rows)
     assert s["episodes"] == 2 and s["fell"] == 0 and s["steps_completed_min"] == STEPS
     assert json.loads(json.dumps(s)) == s

@@ -19,7 +19,9 @@ The ZMP error is the paper's eq. (2) on each sole against that sole's own share 
 forces (:func:`enac_jax.biped.zmp.sole_zmp_errors`): in single support the stance sole's eq. (2),
 in double support both soles, weighted by their planned share of the load. ``zmp_rms_x_mm`` of an
 episode is sqrt(Σ_k Σ_f w_f Δx_f² / n) over its n live control steps; the JSON gives the mean over
-the episodes. The combined CoP of both feet (the training metric) is reported as ``cop_rms_*``.
+the episodes. The combined CoP of both feet (the training metric) is reported as ``cop_rms_*``;
+``zmp_rms_by_phase_mm`` splits the per-sole RMS into single and double support (all episodes'
+live samples pooled).
 
 ``--push-sweep``: a trunk push of 0.1 s (a constant force on the base body, world frame) in the
 middle of the single support of the window's third step: ``forward`` (+x), ``outward`` (toward
@@ -120,8 +122,11 @@ def make_program(tr, mode: str, record: bool = False):
         # the combined CoP of both feet against that of F0 (whatever reward.zmp the ACTOR sees)
         cop = zmp.zmp_error(traj["F"].reshape(H, 8), p.F0,
                             traj["sole_pts"][..., :2].reshape(H, 8, 2))
+        ds = live * (p.phase == 1).astype(jnp.float32)               # live double support
         out = dict(n=st.n, fell=fell, sx2=jnp.sum(live * e2[:, 0]),
-                   sy2=jnp.sum(live * e2[:, 1]), cx2=jnp.sum(live * cop[:, 0] ** 2),
+                   sy2=jnp.sum(live * e2[:, 1]), n_ds=jnp.sum(ds),
+                   ds_sx2=jnp.sum(ds * e2[:, 0]), ds_sy2=jnp.sum(ds * e2[:, 1]),
+                   cx2=jnp.sum(live * cop[:, 0] ** 2),
                    cy2=jnp.sum(live * cop[:, 1] ** 2),
                    max_x=jnp.max(live * jnp.sqrt(e2[:, 0])),
                    max_y=jnp.max(live * jnp.sqrt(e2[:, 1])))
@@ -170,6 +175,18 @@ def episode_rows(sums, seeds, ends) -> list[dict]:
             cop_rms_x_mm=float(np.sqrt(s["cx2"][i] / n[i]) * 1e3),
             cop_rms_y_mm=float(np.sqrt(s["cy2"][i] / n[i]) * 1e3)))
     return rows
+
+
+def phase_rms(sums) -> dict:
+    """``zmp_rms_by_phase_mm``: the per-sole ZMP RMS [x, y] (mm) over the live samples of all the
+    episodes together, single support (gait phase 0) and double support (phase 1) apart."""
+    s = jax.device_get(sums)
+    n, n_ds = float(np.sum(s["n"])), float(np.sum(s["n_ds"]))
+    rms = lambda e2, k: float(np.sqrt(e2 / max(k, 1.0)) * 1e3)
+    return {"single": [rms(np.sum(s["sx2"]) - np.sum(s["ds_sx2"]), n - n_ds),
+                       rms(np.sum(s["sy2"]) - np.sum(s["ds_sy2"]), n - n_ds)],
+            "double": [rms(np.sum(s["ds_sx2"]), n_ds), rms(np.sum(s["ds_sy2"]), n_ds)],
+            "double_fraction": n_ds / max(n, 1.0)}
 
 
 def summary(rows: list[dict]) -> dict:
@@ -286,10 +303,12 @@ def walk(cfg: Config, controller: str, steps: int, seeds, run=None, theta=None,
     fc = compile_program(f, (theta, params, keys), progress, "compiling the walk")
     run_batch = lambda p: fc(theta, p, keys)
     t1 = time.time()
-    rows = episode_rows(run_batch(params), seeds, step_ends(ep.ref))
+    sums = run_batch(params)
+    rows = episode_rows(sums, seeds, step_ends(ep.ref))
     t_walk = time.time() - t1
     out = {"controller": controller, "stabiliser": wcfg.controller.stabiliser, "steps": steps,
-           "first_seed": int(seeds[0]), "nominal": nominal, **summary(rows)}
+           "first_seed": int(seeds[0]), "nominal": nominal, **summary(rows),
+           "zmp_rms_by_phase_mm": phase_rms(sums)}
     if note:
         out["note"] = note
     if push:
