@@ -250,6 +250,10 @@ class ActorConfig:
     # compensation in double support. In a walk the soles swap roles at lift-off, so in double
     # support the landed foot takes the torques learned for the swing leg
     double_support: Literal["shared", "own", "none"] = "shared"
+    # the ACTOR's input in double support: "mean", the per-sole errors weighted by their planned
+    # share of the load (as the reward weighs them); "soles", (Δx of the trailing sole, Δx of the
+    # leading sole × input_scale_x / input_scale_y), not mirrored (needs reward.zmp sole)
+    double_support_input: Literal["mean", "soles"] = "mean"
 
 
 @dataclass(frozen=True)
@@ -593,6 +597,8 @@ def _cross_checks(cfg: Config) -> None:
             and not (cc.form == "hybrid" and cc.contacts == "stance" and cc.closed_form)):
         raise ConfigError("controller.dcm.ds_split: planned needs controller.form hybrid, "
                           "contacts stance and closed_form true (or ds_split measured)")
+    if cfg.actor.double_support_input == "soles" and cfg.reward.zmp != "sole":
+        raise ConfigError("actor.double_support_input: soles needs reward.zmp sole (or mean)")
     if cc.stabiliser == "dcm" and cc.dcm.yaw_limit > 0 and cc.dcm.cop_limit <= 0:
         raise ConfigError("controller.dcm.yaw_limit: acts with the CoP limit; needs "
                           "controller.dcm.cop_limit > 0 (or yaw_limit 0)")

@@ -435,9 +435,13 @@ class Episode:
         perm, flip = self.mirror_perm(), jnp.asarray([1.0, -1.0], jnp.float32)
         sign = self.mirror_sign()
 
+        soles_in = self.cfg.actor.double_support_input == "soles"
+
         def act(params, th, x, k):
-            mir = params.stance[jnp.minimum(k, self.horizon - 1)] != self.stance
-            u = u_of(params, th, jnp.where(mir, x * flip, x), k)
+            kc = jnp.minimum(k, self.horizon - 1)
+            mir = params.stance[kc] != self.stance
+            f = jnp.where(params.phase[kc] == 1, 1.0, flip) if soles_in else flip
+            u = u_of(params, th, jnp.where(mir, x * f, x), k)
             return jnp.where(mir, u[perm] * sign, u)
         return act
 
@@ -591,6 +595,14 @@ class Episode:
         margin = zmp.support_polygon_margin(cop, pts, active)
         q, v = new_d.qpos, new_d.qvel
         kk = jnp.minimum(k + 1, self.horizon - 1)
+        x_in = dz                            # the ACTOR's input at the next control step
+        if self.cfg.actor.double_support_input == "soles":
+            # in double support: Δx of the trailing sole (the stance sole until lift-off) and of
+            # the leading one, the second on the y input's scale
+            ts = p.stance[kk] if self.dynamic_stance else self.stance
+            ratio = self.cfg.actor.input_scale_x / self.cfg.actor.input_scale_y
+            soles = jnp.stack([dzs[ts, 0], dzs[1 - ts, 0] * ratio])
+            x_in = jnp.where(p.phase[kk] == 1, soles, dz)
         out = dict(
             dzmp=jnp.where(live, dz, 0.0), r=jnp.where(live, r, 0.0),
             inside=live & (margin >= 0.002),
@@ -609,7 +621,7 @@ class Episode:
             cop=cop, **diag,
         )
         ns = EnvState(d=new_d, k=s.k + 1,
-                      F=jnp.where(live, F, s.F), dzmp=jnp.where(live, dz, s.dzmp),
+                      F=jnp.where(live, F, s.F), dzmp=jnp.where(live, x_in, s.dzmp),
                       r=jnp.where(live, r, s.r), done=s.done | fell_now,
                       fell=s.fell | (fell_now & ~s.done),
                       dcm_int=jnp.where(live, dcm_int, s.dcm_int),
