@@ -270,7 +270,8 @@ def test_mirror_sign_gives_the_mirror_image_motion():
 def test_double_support_parameters_of_their_own():
     """actor.double_support own: in double support (params.phase 1) the ACTOR runs on θ's second
     half, in single support on its first; none: no torques in double support; both mirrored on
-    the other stance leg like the shared ACTOR (eager, no MJX compile)."""
+    the other stance leg like the shared ACTOR, the input too except double support's soles
+    input (actor.double_support_input) (eager, no MJX compile)."""
     from enac_jax import config
     from enac_jax.biped.episode import Episode
     from enac_jax.run.trainer import build_actor
@@ -281,8 +282,9 @@ def test_double_support_parameters_of_their_own():
     a_ss, b_ss = lin, lin[::-1]
     a_ds, b_ds = -3.0 * lin, 0.5 * lin
     x = np.asarray([0.01, -0.004], np.float32)
-    for mode in ("own", "none"):
+    for mode, inp in (("own", "mean"), ("none", "mean"), ("own", "soles")):
         cfg = config.load("quick", [f"actor.double_support={mode}", "actor.time_basis=0",
+                                    f"actor.double_support_input={inp}", "reward.zmp=sole",
                                     "gait.window_steps=2",
                                     "gait.n_steps=7"])
         assert build_actor(cfg)[1].shape[0] == (340 if mode == "own" else 170)
@@ -296,7 +298,9 @@ def test_double_support_parameters_of_their_own():
               for ph in (0, 1) for st in (0, 1) for j in (0, -1)]
         for k in ks:
             mir = stance[k] != stance[0]
-            xs = x * np.asarray([1.0, -1.0], np.float32) if mir else x
+            # the soles input of double support (two Δx) is not mirrored
+            flip = mir and not (inp == "soles" and phase[k] == 1)
+            xs = x * np.asarray([1.0, -1.0], np.float32) if flip else x
             if phase[k] == 0:
                 u = a_ss * xs[0] + b_ss * xs[1]
             else:

@@ -118,6 +118,10 @@ def test_config_keys():
     config.load("quick", ["controller.stabiliser=dcm", "controller.contacts=reference",
                           "controller.dcm.cop_limit=0", "controller.dcm.ds_split=measured"])
     config.load("quick", ["controller.contacts=reference"])      # none: the dcm keys unread
+    with pytest.raises(config.ConfigError, match=r"^actor\.double_support_input: soles needs"):
+        config.load("quick", ["actor.double_support_input=soles", "reward.zmp=combined"])
+    with pytest.raises(config.ConfigError, match=r"^actor\.double_support: 'off' is not one of"):
+        config.load("walk", ["actor.double_support='off'"])
 
 
 def test_none_traces_no_stabiliser():

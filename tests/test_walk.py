@@ -96,7 +96,8 @@ STEPS, SEEDS = 4, [walk.DEFAULT_FIRST_SEED, walk.DEFAULT_FIRST_SEED + 1]
 def walked():
     from enac_jax.biped.episode import Episode
     from enac_jax.run.trainer import Trainer
-    cfg = walk.window_config(config.load("walk"), "stabilised", STEPS)
+    cfg = walk.window_config(config.load("walk", ["actor.double_support_input=soles"]),
+                             "stabilised", STEPS)
     assert cfg.reward.zmp == "sole" and cfg.reward.fall_penalty
     tr = Trainer(cfg, Episode(cfg))
     params, keys = walk.seed_conditions(tr.ep, cfg, SEEDS)
@@ -156,6 +157,18 @@ def test_stabilised_walk_and_per_sole_metric(walked):
         np.testing.assert_allclose(np.asarray(out["dzmp"][i]), (w[..., None] * dz).sum(axis=1),
                                    atol=2e-6)
         np.testing.assert_allclose(float(out["R"][i]), r_ref.sum(), rtol=1e-4)
+        # actor.double_support_input soles: the input for a double-support step is Δx of the
+        # trailing sole (the stance sole until lift-off) and Δx of the leading one on the y
+        # input's scale; for a single-support step the weighted error
+        nxt = np.minimum(np.arange(len(dz)) + 1, len(dz) - 1)
+        trail = np.asarray(ep.params.stance)[nxt]
+        t = np.arange(len(dz))
+        ratio = cfg.actor.input_scale_x / cfg.actor.input_scale_y
+        soles = np.stack([dz[t, trail, 0], dz[t, 1 - trail, 0] * ratio], axis=-1)
+        ds = np.asarray(ep.params.phase)[nxt] == 1
+        assert 0.1 < ds.mean() < 0.3
+        want = np.where(ds[:, None], soles, (w[..., None] * dz).sum(axis=1))
+        np.testing.assert_allclose(np.asarray(out["actor_in"][i]), want, atol=2e-6)
         # cop_rms: the combined CoP of both feet against F0's, from the same forces and points
         P = np.asarray(out["sole_pts"][i], np.float64)[..., :2].reshape(-1, 8, 2)
         Fm, F0m = F.reshape(-1, 8), F0.reshape(-1, 8).astype(np.float64)

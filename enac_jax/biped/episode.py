@@ -604,7 +604,7 @@ class Episode:
             soles = jnp.stack([dzs[ts, 0], dzs[1 - ts, 0] * ratio])
             x_in = jnp.where(p.phase[kk] == 1, soles, dz)
         out = dict(
-            dzmp=jnp.where(live, dz, 0.0), r=jnp.where(live, r, 0.0),
+            dzmp=jnp.where(live, dz, 0.0), actor_in=x_in, r=jnp.where(live, r, 0.0),
             inside=live & (margin >= 0.002),
             qerr_pos=p.q0[kk][self._pos_q] - q[self._pos_q],
             qerr_comp=p.q0[kk][self._comp_q] - q[self._comp_q],

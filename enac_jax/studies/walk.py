@@ -105,7 +105,8 @@ def make_program(tr, mode: str, record: bool = False):
     """``f(θ, params batch, keys) -> per-episode sums``: the walk's rollouts (``mode`` 'ctc':
     u = 0, 'mean': the ACTOR at σ = 0) reduced to what the JSON reports, jitted; with
     ``record`` also the per-sample sole forces ``F`` (H, 2, 4), ``live``, the reward ``r`` and
-    the ACTOR's input ``dzmp`` (H, 2), the sensing points ``sole_pts`` (H, 2, 4, 3), the state
+    the per-sole error ``dzmp`` (H, 2), the ACTOR's input for the next step ``actor_in`` (H, 2)
+    (``actor.double_support_input``), the sensing points ``sole_pts`` (H, 2, 4, 3), the state
     after each step ``qpos`` (H, nq) and the return ``R``."""
     from ..biped import zmp
     ep = tr.ep
@@ -132,6 +133,7 @@ def make_program(tr, mode: str, record: bool = False):
                    max_y=jnp.max(live * jnp.sqrt(e2[:, 1])))
         if record:
             out.update(F=traj["F"], live=traj["live"], r=traj["r"], dzmp=traj["dzmp"], R=R,
+                       actor_in=traj["actor_in"],
                        sole_pts=traj["sole_pts"], qpos=traj["qpos"])
         return out
     return jax.jit(jax.vmap(one, in_axes=(None, 0, 0)))
