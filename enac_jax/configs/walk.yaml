@@ -35,7 +35,8 @@ actor:
   input_scale_y: 100.0
   # double support with its own ACTOR parameters (340 in all): the shared ACTOR's torques,
   # learned for single support, made double support worse (the landed foot takes the swing
-  # leg's torques); its own set lowers the walk's per-sole error by 30 % against 22 % (RESULTS §10)
+  # leg's torques); its own set lowers the walk's per-sole error by 29 % against 22 %, over five
+  # training seeds (RESULTS §10)
   double_support: own
 # ENAC with its search noise in θ, the δ in mirrored pairs on one drawn start and model (the
 # pair's difference holds the condition fixed), the relative ridge, on-policy statistics and a
