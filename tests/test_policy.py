@@ -285,8 +285,7 @@ def test_double_support_parameters_of_their_own():
     for mode, inp in (("own", "mean"), ("none", "mean"), ("own", "soles")):
         cfg = config.load("quick", [f"actor.double_support={mode}", "actor.time_basis=0",
                                     f"actor.double_support_input={inp}", "reward.zmp=sole",
-                                    "gait.window_steps=2",
-                                    "gait.n_steps=7"])
+                                    "gait.window_steps=2", "gait.n_steps=7"])
         assert build_actor(cfg)[1].shape[0] == (340 if mode == "own" else 170)
         ep = Episode(cfg)
         act = ep.policy(toy)

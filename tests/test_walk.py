@@ -134,6 +134,7 @@ def test_stabilised_walk_and_per_sole_metric(walked):
     assert np.asarray(out["live"]).all()
     weight = ep.spec.mass * 9.81
     F0 = np.asarray(params.F0[0]).reshape(-1, 2, 4)
+    e2_all = []                      # each episode's per-sample squared errors, for the phases
     for i, r in enumerate(rows):
         F = np.asarray(out["F"][i], np.float64)
         # each step's single support (after the lift-off) rests on that step's stance sole
@@ -146,6 +147,7 @@ def test_stabilised_walk_and_per_sole_metric(walked):
         # the reported RMS is the load-weighted per-sole eq. (2) over the live samples
         dz, w = _eq2_numpy(F, F0, ep.spec.sole_offsets)
         e2 = (w[..., None] * dz ** 2).sum(axis=1)
+        e2_all.append(e2)
         np.testing.assert_allclose([r["zmp_rms_x_mm"], r["zmp_rms_y_mm"]],
                                    np.sqrt(e2.mean(axis=0)) * 1e3, rtol=2e-4)
         assert 2.0 < r["zmp_rms_x_mm"] < 60.0 and r["zmp_rms_y_mm"] < 40.0   # measured ~22, ~10
@@ -177,9 +179,7 @@ def test_stabilised_walk_and_per_sole_metric(walked):
         np.testing.assert_allclose([r["cop_rms_x_mm"], r["cop_rms_y_mm"]],
                                    np.sqrt((c ** 2).mean(axis=0)) * 1e3, rtol=2e-4)
     # zmp_rms_by_phase_mm: the same errors pooled over both episodes, split by the gait phase
-    dzs = [_eq2_numpy(np.asarray(out["F"][i], np.float64), F0, ep.spec.sole_offsets)
-           for i in range(len(rows))]
-    e2 = np.concatenate([(w[..., None] * dz ** 2).sum(axis=1) for dz, w in dzs])
+    e2 = np.concatenate(e2_all)
     phase = np.tile(np.asarray(ep.ref.phase), len(rows))
     by = walk.phase_rms(out)
     for name, ph in (("single", 0), ("double", 1)):

@@ -391,7 +391,8 @@ class Episode:
         """act(params, θ, x, k): the ACTOR at control step k, plus the feedforward of
         ``actor.time_basis``. Multi-step windows with ``actor.mirror``: on a step whose stance
         sole is not the first step's, the input is (Δx, −Δy) and the torques are swapped
-        right_* ↔ left_* (roll and yaw torques with their sign changed: :meth:`mirror_sign`); otherwise (and always in a one-step window) it is ``actor_apply(θ, x)``.
+        right_* ↔ left_* (roll and yaw torques with their sign changed: :meth:`mirror_sign`);
+        otherwise (and always in a one-step window) it is ``actor_apply(θ, x)``.
         With ``actor.time_basis`` B > 0 the last B × n entries of θ are feedforward weights W
         (B, n) (:func:`enac_jax.run.trainer.build_actor` keeps them out of the ACTOR's part), and
         φ(k) W (:func:`enac_jax.learn.policy.time_basis`) is added to the ACTOR's torques before
