@@ -172,6 +172,28 @@ def test_sigterm_raises_terminated_only_while_training():
     assert signal.getsignal(signal.SIGTERM) == before
 
 
+def test_sigterm_swallowed_by_a_finaliser_still_stops_training():
+    """Python ignores exceptions raised in finalisers and gc callbacks (JAX runs one), so a SIGTERM
+    that lands there loses its Terminated; the handler's flag still stops the loop at its next
+    check. Here a real SIGTERM is delivered inside ``__del__``."""
+    import gc
+
+    class Dies:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(10000):          # the handler runs (and its raise is lost) in here
+                pass
+
+    with loop.sigterm_as_terminated():
+        d = Dies()
+        del d
+        gc.collect()
+        time.sleep(0.1)                      # nothing raised: the exception was swallowed
+        with pytest.raises(loop.Terminated):
+            loop.raise_if_terminated()
+    loop.raise_if_terminated()               # the flag does not outlive the training block
+
+
 def test_full_disk_during_a_checkpoint_keeps_the_previous_one(tmp_path, capfd, monkeypatch):
     """A real full filesystem (a 2 MiB tmpfs): the save of a checkpoint that does not fit raises
     one CheckpointWriteError (Orbax's per-thread error logs kept out), the incomplete step is never

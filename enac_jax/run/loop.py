@@ -39,20 +39,38 @@ class Terminated(KeyboardInterrupt):
     finished update is checkpointed and the run is resumable; the CLI exits with 143."""
 
 
+_TERM = threading.Event()   # a SIGTERM arrived while training (see sigterm_as_terminated)
+
+
 @contextlib.contextmanager
 def sigterm_as_terminated():
-    """SIGTERM raises :class:`Terminated` in the main thread while training (elsewhere: as is)."""
+    """SIGTERM raises :class:`Terminated` in the main thread while training (elsewhere: as is).
+
+    Python runs the handler wherever the main thread happens to be; when that is inside a
+    callback whose exceptions Python ignores (JAX's gc callback is one), the raise is lost. The
+    handler therefore also sets a flag, which :func:`raise_if_terminated` turns into
+    :class:`Terminated` at the next safe point (the training loop checks it after every update).
+    """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def handler(signum, frame):
+        _TERM.set()
         raise Terminated()
+    _TERM.clear()
     old = signal.signal(signal.SIGTERM, handler)
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, old)
+        _TERM.clear()
+
+
+def raise_if_terminated() -> None:
+    """Raise :class:`Terminated` if a SIGTERM came whose exception was swallowed on the way."""
+    if _TERM.is_set():
+        raise Terminated()
 
 
 def check_out_dir(out: Path, overwrite: bool) -> None:
@@ -216,6 +234,8 @@ def _train(cfg, out, tr, main, resume, init_from, progress, stop_after):
                     checkpoint.save(mgr, ts, u + 1)
                 if stop_after is not None and u + 1 >= stop_after:
                     break
+                raise_if_terminated()
+            raise_if_terminated()
     except KeyboardInterrupt as e:  # SIGINT / SIGTERM: keep what is done, resumable
         done = int(ts.update)
         if done > 0 and done not in mgr.all_steps():
@@ -299,5 +319,5 @@ def resume_config_check(run: Path, cfg: Config, force: bool) -> Config:
 
 
 __all__ = ["train", "load_run", "resume_config_check", "check_out_dir", "host_metrics",
-           "append_row", "read_metrics", "run_lock", "sigterm_as_terminated", "Terminated", "MARKER",
-           "LOCK"]
+           "append_row", "read_metrics", "run_lock", "sigterm_as_terminated",
+           "raise_if_terminated", "Terminated", "MARKER", "LOCK"]
