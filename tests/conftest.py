@@ -8,14 +8,17 @@ from pathlib import Path
 # - XLA's older elemental emitters instead of its MLIR fusion emitters: the σ = 0 trace program
 #   of the quick config compiles in 30 s of CPU instead of 54 s and runs as fast (0.21 s per
 #   333-step rollout either way; its return agrees to 1e-6 relative);
-# - LLVM at -O1 without its expensive passes (the update program: ~30 s instead of ~40 s, ~5 %
-#   slower to run).
+# - LLVM at -O0 without its expensive passes: the small-run update program compiles in 10 s
+#   instead of 16 s at -O1 (~40 s at XLA's default), a 333-step quick rollout runs in 0.20 s
+#   instead of 0.12 s, and the whole suite took 385 s instead of 446 s (one 2-core machine,
+#   2026-12-23). The JAX implementation's trajectories agree with -O1's (qpos within 1e-6);
+#   MJX's Warp backend's do not, so test_warp.py runs it in a child at -O1.
 # No fast-math, so the floating-point semantics are the default ones (2-core machine,
 # jax 0.10.2). Set before JAX starts its backend; the CLI subprocesses and the distributed
 # workers of the tests inherit it, so they share the cached programs.
 os.environ["XLA_FLAGS"] = " ".join(filter(None, [
     os.environ.get("XLA_FLAGS", ""), "--xla_cpu_use_fusion_emitters=false",
-    "--xla_backend_optimization_level=1", "--xla_llvm_disable_expensive_passes=true"]))
+    "--xla_backend_optimization_level=0", "--xla_llvm_disable_expensive_passes=true"]))
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -45,3 +48,13 @@ def cli_error(capsys, tmp_path, monkeypatch):
         assert sorted(p.name for p in tmp_path.iterdir()) == before, argv
         return lines[0]
     return run
+
+
+@pytest.fixture(scope="session")
+def quick_trainer():
+    """The quick config's Trainer, one per suite: its σ = 0 / CTC evaluation program (record=True,
+    n=1) is the one eval, train()'s traces, render and several test modules run, and a second
+    Trainer of the same config would trace it again (the compile itself is a cache hit)."""
+    from enac_jax import config
+    from enac_jax.run.trainer import Trainer
+    return Trainer(config.load("quick"))

@@ -14,11 +14,9 @@ EXACT = ["model_error.mass_rel=0", "model_error.com_rel=0", "model_error.inertia
 
 
 @pytest.fixture(scope="module")
-def trainer():
-    """The quick config's Trainer: its σ = 0 / CTC evaluation program (record=True, n=1) is the
-    one eval, train()'s traces, render and the other test modules run (one compile per suite)."""
-    from enac_jax.run.trainer import Trainer
-    return Trainer(config.load("quick"))
+def trainer(quick_trainer):
+    """The quick config's Trainer (tests/conftest.py: one per suite)."""
+    return quick_trainer
 
 
 @pytest.fixture(scope="module")

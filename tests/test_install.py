@@ -25,9 +25,14 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ["compare", "gpu", "paper", "quick", "walk"]
 # what the installed package finds: itself, its model and configs, no benchmarks/
-PROBE = ("import json, enac_jax, enac_jax.config as c; print(json.dumps(dict("
-         "file=enac_jax.__file__, model=str(c.resolve_path(c.load('quick').model.path)), "
-         "configs=c.config_names(), bench=c.checkout_path('benchmarks/throughput.py'))))")
+# and `enac-jax bench` (which needs benchmarks/ of a source checkout) through the installed CLI,
+# in the same process: its return code and what it printed on stderr
+PROBE = ("import contextlib, io, json, enac_jax, enac_jax.config as c, enac_jax.cli as cli\n"
+         "err = io.StringIO()\n"
+         "with contextlib.redirect_stderr(err): rc = cli.main(['bench'])\n"
+         "print(json.dumps(dict(file=enac_jax.__file__, cli=cli.__file__, "
+         "model=str(c.resolve_path(c.load('quick').model.path)), configs=c.config_names(), "
+         "bench=c.checkout_path('benchmarks/throughput.py'), bench_rc=rc, bench_err=err.getvalue())))")
 
 
 def _env(target: Path) -> dict:
@@ -85,6 +90,7 @@ def test_eval_ctc_from_empty_folder(installed, tmp_path):
     got = json.loads(probe.stdout.strip().splitlines()[-1])
     # the installed copy, not the checkout's (the .venv's editable finder must not win)
     assert Path(got["file"]) == installed / "enac_jax" / "__init__.py", got
+    assert Path(got["cli"]) == installed / "enac_jax" / "cli.py", got
     assert Path(got["model"]) == installed / "enac_jax" / "models" / "mexone" / "scene.xml", got
     assert got["configs"] == CONFIGS and got["bench"] is None, got
 
@@ -101,9 +107,7 @@ def test_eval_ctc_from_empty_folder(installed, tmp_path):
     assert 0.0 < s["zmp_rms_mm"] < 1e3, s
     assert sorted(p.name for p in cwd.iterdir()) == []      # eval without --out writes nothing
 
-    # bench needs benchmarks/ of a source checkout: one line, exit 2
-    r = subprocess.run([sys.executable, str(installed / "bin" / "enac-jax"), "bench"], cwd=cwd,
-                       env=env, capture_output=True, text=True, timeout=120)
-    lines = [l for l in r.stderr.strip().splitlines() if not l.startswith("Failed to import")]
-    assert r.returncode == 2 and len(lines) == 1 and "benchmarks" in lines[0], r.stderr
+    # bench needs benchmarks/ of a source checkout: one line, exit 2 (run by PROBE)
+    lines = [l for l in got["bench_err"].strip().splitlines() if not l.startswith("Failed to import")]
+    assert got["bench_rc"] == 2 and len(lines) == 1 and "benchmarks" in lines[0], got["bench_err"]
     assert sorted(p.name for p in cwd.iterdir()) == []

@@ -4,7 +4,19 @@ Warp runs its kernels on the CPU too (LLVM), so the same check runs here and in 
 step of the quick config from the same state, stepped by each implementation, must give the
 same trajectory, sole forces and ZMP error to float32 accuracy over the 333 control steps (the
 controller reads the same public fields from both; Warp's velocity stage is
-``controller.com_velocity``)."""
+``controller.com_velocity``).
+
+The Warp episode runs in a child process with XLA's CPU backend at -O1: under the suite's -O0
+(tests/conftest.py) the Warp program's trajectory departs from both its own -O1 run and the JAX
+implementation's (sole forces by up to 3.8 N, the ZMP by 2.2 mm, on jax 0.10.2, mujoco-mjx 3.17,
+warp-lang 1.18), while the JAX implementation gives the same trajectory at -O0 and -O1 (qpos
+within 1e-6). The JAX side is the suite's own program, in this process."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import jax
 import numpy as np
 import pytest
@@ -13,21 +25,50 @@ from enac_jax import config
 from enac_jax.config import ConfigError
 from enac_jax.run.trainer import Trainer
 
+ROOT = Path(__file__).resolve().parent.parent
+KEYS = ("qpos", "F", "dzmp")
+_WARP_CHILD = """
+import json, sys
+import jax, numpy as np
+from enac_jax import config
+from enac_jax.run.trainer import Trainer
+tr = Trainer(config.load("quick", ["sim.impl=warp", "sim.warp_worlds=64"]))
+st, fell, traj = tr.evaluate(tr.theta0, jax.random.PRNGKey(0), mode="ctc", record=True, n=1)
+np.savez(sys.argv[1], fell=np.asarray(fell), **{k: np.asarray(traj[k])[0] for k in %r})
+print(json.dumps(dict(warp=bool(tr.ep.warp), own_sim_model=tr.ep.mx_sim is not tr.ep.mx)))
+""" % (KEYS,)
 
-def _ctc_traj(cfg):
-    tr = Trainer(cfg)
+
+def _o1_env():
+    """This process's environment with XLA's CPU backend at -O1 and the suite's caches."""
+    e = dict(os.environ)
+    e["XLA_FLAGS"] = e.get("XLA_FLAGS", "").replace("--xla_backend_optimization_level=0",
+                                                    "--xla_backend_optimization_level=1")
+    cache = jax.config.jax_compilation_cache_dir
+    if cache:
+        e.update(JAX_COMPILATION_CACHE_DIR=str(cache), WARP_CACHE_PATH=str(cache) + "-warp",
+                 JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5")
+    return e
+
+
+def _ctc_traj(tr):
     st, fell, traj = tr.evaluate(tr.theta0, jax.random.PRNGKey(0), mode="ctc", record=True, n=1)
-    return tr, np.asarray(fell), jax.tree_util.tree_map(lambda x: np.asarray(x)[0], traj)
+    return np.asarray(fell), jax.tree_util.tree_map(lambda x: np.asarray(x)[0], traj)
 
 
-def test_warp_episode_equals_jax_episode():
-    # the JAX side is the quick config's own σ = 0 / CTC program (shared with the other modules)
-    _, fell_j, a = _ctc_traj(config.load("quick"))
-    tr, fell_w, b = _ctc_traj(config.load("quick", ["sim.impl=warp", "sim.warp_worlds=64"]))
-    assert tr.ep.warp and tr.ep.mx_sim is not tr.ep.mx
+def test_warp_episode_equals_jax_episode(quick_trainer, tmp_path):
+    out = tmp_path / "warp.npz"
+    p = subprocess.run([sys.executable, "-c", _WARP_CHILD, str(out)], cwd=ROOT, env=_o1_env(),
+                       capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert json.loads(p.stdout.strip().splitlines()[-1]) == {"warp": True, "own_sim_model": True}
+    with np.load(out) as z:
+        fell_w, b = z["fell"], {k: z[k] for k in KEYS}
+    # the JAX side: the quick config's own σ = 0 / CTC program (shared with the other modules)
+    fell_j, a = _ctc_traj(quick_trainer)
+    W = quick_trainer.ep.spec.mass * 9.81
     assert not fell_j.any() and not fell_w.any()
     np.testing.assert_allclose(b["qpos"], a["qpos"], rtol=0, atol=2e-5)
-    W = tr.ep.spec.mass * 9.81
     np.testing.assert_allclose(b["F"], a["F"], rtol=0, atol=1e-3 * W)
     np.testing.assert_allclose(b["dzmp"], a["dzmp"], rtol=0, atol=1e-4)      # m
     # the sole forces are not trivially equal: they carry the weight and move over the step
