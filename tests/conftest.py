@@ -50,25 +50,11 @@ def cli_error(capsys, tmp_path, monkeypatch):
     return run
 
 
-# the programs of tests/prefetch.py, by the test modules that use them
-_PREFETCH_USERS = {"quick": ("test_env.py", "test_warp.py"),
-                   "reliability": ("test_reliability.py",), "walk": ("test_walk.py",)}
-
-
-def pytest_collection_finish(session):
-    """Start compiling the large programs the selected tests need (tests/prefetch.py) in the
-    background, in the order the modules run."""
-    import prefetch
-    files = {item.path.name for item in session.items}
-    names = [n for n, users in _PREFETCH_USERS.items() if files.intersection(users)]
-    if names:
-        prefetch.start(names)
-
-
 @pytest.fixture(scope="session")
 def quick_trainer():
     """The quick config's Trainer, one per suite: its σ = 0 / CTC evaluation program (record=True,
     n=1) is the one eval, train()'s traces, render and several test modules run, and a second
-    Trainer of the same config would trace it again (tests/prefetch.py compiles it)."""
-    import prefetch
-    return prefetch.get("quick")
+    Trainer of the same config would trace it again (the compile itself is a cache hit)."""
+    from enac_jax import config
+    from enac_jax.run.trainer import Trainer
+    return Trainer(config.load("quick"))

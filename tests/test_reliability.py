@@ -42,7 +42,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import prefetch
 from enac_jax import cli, config
 from enac_jax.run import checkpoint, loop
 from enac_jax.run.trainer import Trainer
@@ -275,10 +274,9 @@ def orchestra(tmp_path_factory, warm):
 def warm(trainer1):
     """The programs every CLI run of this module executes -- the update and the σ = 0 trace
     rollout of train()'s traces_first/last -- compiled once (Trainer.compile, the two side by
-    side, by tests/prefetch.py's ``reliability``), in this process, into the persistent cache,
-    before the CLI processes start: they then load them instead of compiling the same two
-    programs on the same two cores."""
-    assert trainer1 is prefetch.get("reliability")
+    side), in this process, into the persistent cache, before the CLI processes start: they then
+    load them instead of compiling the same two programs on the same two cores."""
+    trainer1.compile(trainer1.init_state())
 
 
 @pytest.fixture(scope="module")
@@ -307,11 +305,9 @@ def runs(orchestra):
 
 @pytest.fixture(scope="module")
 def trainer1():
-    """A Trainer of the same config with train.seed=1 (an Episode and a TrainState template),
-    its update and trace rollout compiled (tests/prefetch.py)."""
-    tr = prefetch.get("reliability")
-    assert tr.cfg == config.load("quick", OVR + ["train.seed=1"])
-    return tr
+    """A Trainer of the same config with train.seed=1 (an Episode and a TrainState template)."""
+    cfg = config.load("quick", OVR + ["train.seed=1"])
+    return Trainer(cfg)
 
 
 def _train_in_process(trainer, cfg, out, **kw):

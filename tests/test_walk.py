@@ -20,7 +20,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import prefetch
 from enac_jax import config
 from enac_jax.biped import zmp
 from enac_jax.studies import walk
@@ -90,16 +89,19 @@ def test_sole_zmp_errors_is_eq2_per_sole():
 
 
 # --------------------------------------------------------------------------- one compiled walk
-STEPS, SEEDS = prefetch.WALK_STEPS, list(prefetch.WALK_SEEDS)
+STEPS, SEEDS = 4, [walk.DEFAULT_FIRST_SEED, walk.DEFAULT_FIRST_SEED + 1]
 
 
 @pytest.fixture(scope="module")
 def walked():
-    """--config walk's stabilised CTC over a STEPS-step window, SEEDS (tests/prefetch.py
-    compiles it: window_config, seed_conditions, make_program)."""
-    cfg, tr, params, keys, f = prefetch.get("walk")
-    assert SEEDS[0] == walk.DEFAULT_FIRST_SEED and cfg.gait.window_steps == STEPS
+    from enac_jax.biped.episode import Episode
+    from enac_jax.run.trainer import Trainer
+    cfg = walk.window_config(config.load("walk", ["actor.double_support_input=soles"]),
+                             "stabilised", STEPS)
     assert cfg.reward.zmp == "sole" and cfg.reward.fall_penalty
+    tr = Trainer(cfg, Episode(cfg))
+    params, keys = walk.seed_conditions(tr.ep, cfg, SEEDS)
+    f = walk.make_program(tr, "ctc", record=True)
     run_batch = lambda p: jax.device_get(f(tr.theta0, p, keys))
     return cfg, tr, params, keys, run_batch, run_batch(params)
 
