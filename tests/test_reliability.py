@@ -46,6 +46,7 @@ from enac_jax import cli, config
 from enac_jax.run import checkpoint, loop
 from enac_jax.run.trainer import Trainer
 from overrides import SMALL_RUN
+from procenv import child_env
 
 ROOT = Path(__file__).resolve().parent.parent
 OVR = SMALL_RUN
@@ -86,16 +87,6 @@ def _leaves_equal(a, b):
 def _all_finite(tree):
     return all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(tree)
                if np.issubdtype(np.asarray(x).dtype, np.inexact))
-
-
-def _subprocess_env():
-    e = dict(os.environ)
-    cache = jax.config.jax_compilation_cache_dir
-    if cache:   # share tests/conftest.py's persistent XLA cache with the CLI processes
-        e["JAX_COMPILATION_CACHE_DIR"] = str(cache)
-        e["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = str(jax.config.jax_persistent_cache_min_compile_time_secs)
-        e["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = str(jax.config.jax_persistent_cache_min_entry_size_bytes)
-    return e
 
 
 def _snapshot(folder):
@@ -141,7 +132,7 @@ class _Proc:
         # shell (`make test &`) inherits SIGINT ignored, and Python then installs no
         # KeyboardInterrupt handler, so the SIGINT test would measure the shell, not the code
         self.p = subprocess.Popen([sys.executable, "-m", "enac_jax.cli", *args], cwd=ROOT,
-                                  env=_subprocess_env(), stdout=self._fh, stderr=subprocess.STDOUT,
+                                  env=child_env(), stdout=self._fh, stderr=subprocess.STDOUT,
                                   preexec_fn=_default_signals)
         self.t0, self.t1 = time.time(), None
 
@@ -502,7 +493,7 @@ def test_output_folder_not_writable_chmod(overlap, tmp_path, capsys):
             p = subprocess.run(["setpriv", "--inh-caps=-all", "--bounding-set=-all",
                                 sys.executable, "-c", _UNPRIVILEGED_CLI, json.dumps(args),
                                 *(str(o) for o, _ in cases)],
-                               env=_subprocess_env(), cwd=ROOT, capture_output=True, text=True,
+                               env=child_env(), cwd=ROOT, capture_output=True, text=True,
                                timeout=600)
             out = [l for l in p.stdout.splitlines() if l.startswith("RESULT ")]
             assert p.returncode == 0 and out, p.stdout + p.stderr

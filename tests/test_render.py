@@ -30,20 +30,9 @@ import pytest
 
 from enac_jax import cli, config
 from enac_jax.report import video
+from procenv import child_env
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def _subprocess_env():
-    e = dict(os.environ)
-    cache = jax.config.jax_compilation_cache_dir
-    if cache:   # share tests/conftest.py's persistent XLA cache with the CLI process
-        e["JAX_COMPILATION_CACHE_DIR"] = str(cache)
-        e["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = str(
-            jax.config.jax_persistent_cache_min_compile_time_secs)
-        e["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = str(
-            jax.config.jax_persistent_cache_min_entry_size_bytes)
-    return e
 
 
 def _read_frames(path):
@@ -61,7 +50,7 @@ def small_render(tmp_path_factory):
     r = subprocess.run([sys.executable, "-m", "enac_jax.cli", "render", "--config", "quick",
                         "--controller", "ctc", "--size", "96x72", "--fps", "10", "--speed", "1",
                         "--frames", "4", "--no-progress", "--out", str(out)],
-                       cwd=ROOT, env=_subprocess_env(), capture_output=True, text=True,
+                       cwd=ROOT, env=child_env(), capture_output=True, text=True,
                        timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.strip() == str(out)

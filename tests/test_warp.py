@@ -24,6 +24,7 @@ import pytest
 from enac_jax import config
 from enac_jax.config import ConfigError
 from enac_jax.run.trainer import Trainer
+from procenv import child_env
 
 ROOT = Path(__file__).resolve().parent.parent
 KEYS = ("qpos", "F", "dzmp")
@@ -39,18 +40,6 @@ print(json.dumps(dict(warp=bool(tr.ep.warp), own_sim_model=tr.ep.mx_sim is not t
 """ % (KEYS,)
 
 
-def _o1_env():
-    """This process's environment with XLA's CPU backend at -O1 and the suite's caches."""
-    e = dict(os.environ)
-    e["XLA_FLAGS"] = e.get("XLA_FLAGS", "").replace("--xla_backend_optimization_level=0",
-                                                    "--xla_backend_optimization_level=1")
-    cache = jax.config.jax_compilation_cache_dir
-    if cache:
-        e.update(JAX_COMPILATION_CACHE_DIR=str(cache), WARP_CACHE_PATH=str(cache) + "-warp",
-                 JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5")
-    return e
-
-
 def _ctc_traj(tr):
     st, fell, traj = tr.evaluate(tr.theta0, jax.random.PRNGKey(0), mode="ctc", record=True, n=1)
     return np.asarray(fell), jax.tree_util.tree_map(lambda x: np.asarray(x)[0], traj)
@@ -58,8 +47,10 @@ def _ctc_traj(tr):
 
 def test_warp_episode_equals_jax_episode(quick_trainer, tmp_path):
     out = tmp_path / "warp.npz"
-    p = subprocess.run([sys.executable, "-c", _WARP_CHILD, str(out)], cwd=ROOT, env=_o1_env(),
-                       capture_output=True, text=True, timeout=900)
+    o1 = os.environ.get("XLA_FLAGS", "").replace("--xla_backend_optimization_level=0",
+                                                 "--xla_backend_optimization_level=1")
+    p = subprocess.run([sys.executable, "-c", _WARP_CHILD, str(out)], cwd=ROOT,
+                       env=child_env(XLA_FLAGS=o1), capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     assert json.loads(p.stdout.strip().splitlines()[-1]) == {"warp": True, "own_sim_model": True}
     with np.load(out) as z:
