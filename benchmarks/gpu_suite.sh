@@ -16,7 +16,8 @@
 #               -> profile.json, profile.log (the traces stay in $TMPDIR/enac-jax-profile)
 #   learning    benchmarks/learning.py --max-updates 6, twice on one persistent compile cache:
 #               cold (the cache emptied first), then warm: time and rollouts until the σ = 0 RMS
-#               ZMP error is half CTC alone's -> learning_cold.json/.log, learning_warm.json/.log;
+#               ZMP error is half CTC alone's (with SET=sim.impl=warp: --ctc-last, so that Warp's
+#               kernel compile is inside the clock) -> learning_cold.json/.log, learning_warm.json/.log;
 #               with LEARN_TRACED=1 also the same pair with --no-exported (the update traced in
 #               every process, on a cache of its own) -> learning_traced_{cold,warm}.json/.log
 #   solvers     (not in the default) per MJX solver setting of $SOLVERS (";"-separated sets of
@@ -111,6 +112,9 @@ for s in "${STEPS[@]}"; do
       for v in "${variants[@]}"; do
         cache="$TMP/enac-jax-suite-cache-$v"; tag=""; flag=()
         [ $v = traced ] && { tag="traced_"; flag=(--no-exported); }
+        # Warp: CTC alone after the updates, so that the kernel compile the two programs share
+        # is inside the clock (CTC alone first would pay it outside)
+        case " ${SET:-} " in *" sim.impl=warp "*) flag+=(--ctc-last) ;; esac
         rm -rf "$cache" "$cache-warp" "$cache-programs"
         for run in cold warm; do
           step "learning $v $run" "$DIR/learning_$tag$run.log" "$PY" benchmarks/learning.py \

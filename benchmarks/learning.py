@@ -8,7 +8,8 @@ Target: the deterministic (σ = 0) RMS ZMP error of the paper's initial conditio
 fixed deviation) at or below ``target_frac`` × CTC alone's on the same condition.
 
 CTC alone's error is a constant of the task (like the paper's CTC curve): it is computed first,
-outside the clock. The clock then starts before the Trainer is built, so model loading, the
+outside the clock (``--ctc-last``: after the updates, so that what its program shares with the
+update, e.g. MuJoCo Warp's kernel compile with ``sim.impl: warp``, is inside the clock). The clock then starts before the Trainer is built, so model loading, the
 reference gait, the JIT compile of the update and every update are inside the reported time.
 The deterministic error is measured without a second compiled program: with ``train.probe``
 (set here) rollout 0 of every batch runs the ACTOR mean and is left out of the statistics, so
@@ -41,6 +42,10 @@ def parse_args(argv=None):
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--target-frac", type=float, default=0.5)
     p.add_argument("--max-updates", type=int, default=None, help="default: train.updates")
+    p.add_argument("--ctc-last", action="store_true",
+                   help="CTC alone after the updates instead of before (the clock then also "
+                        "covers what the two share, e.g. MuJoCo Warp's kernel compile; every "
+                        "update runs, the target is found afterwards)")
     p.add_argument("--out", default=None)
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="persistent compile cache (default none: the cold time, compile included)")
@@ -51,6 +56,10 @@ def parse_args(argv=None):
     if not 0 < a.target_frac < 1:
         p.error("--target-frac: must be in (0, 1)")
     return a
+
+
+def _hit(row, target) -> bool:
+    return row["eval_rms_mm"] is not None and row["eval_rms_mm"] <= target and not row["eval_fell"]
 
 
 def _write(path, data):
@@ -87,11 +96,15 @@ def main(argv=None) -> int:
         return 2
     max_updates = a.max_updates or cfg.train.updates
     from enac_jax.run.evaluate import ctc_summary
-    tc = time.perf_counter()
-    ctc_s, _, _ = ctc_summary(cfg)
-    ctc, ctc_fell = ctc_s["zmp_rms_mm"], int(ctc_s["fell"])
-    t_ctc = time.perf_counter() - tc
-    target = a.target_frac * ctc
+
+    def ctc_alone():
+        tc = time.perf_counter()
+        ctc_s, _, _ = ctc_summary(cfg)
+        return ctc_s["zmp_rms_mm"], int(ctc_s["fell"]), tc, time.perf_counter() - tc
+    ctc = target = None
+    if not a.ctc_last:
+        ctc, ctc_fell, tc, t_ctc = ctc_alone()
+        target = a.target_frac * ctc
     t0 = time.perf_counter()
     tr = Trainer(cfg)
     ts = tr.init_state()
@@ -104,11 +117,13 @@ def main(argv=None) -> int:
                xla_flags=os.environ.get("XLA_FLAGS", ""), cache=a.cache,
                exported=programs.folder() is not None,
                batch=tr.batch, K=tr.K, horizon=tr.ep.horizon, learner=cfg.train.learner,
-               import_s=round(tc - T_IMPORT, 2), ctc_s=round(t_ctc, 2), setup_s=round(t_setup, 2),
-               ctc_rms_mm=ctc, ctc_fell=ctc_fell, target_frac=a.target_frac, target_mm=target,
+               import_s=round((t0 if a.ctc_last else tc) - T_IMPORT, 2), setup_s=round(t_setup, 2),
+               ctc_last=a.ctc_last, target_frac=a.target_frac,
                rows=[], reached=False, time_to_target_s=None, rollouts_to_target=None)
-    print(f"CTC alone {ctc:.1f} mm ({t_ctc:.1f} s, outside the clock); target {target:.1f} mm; "
-          f"batch {tr.batch}; setup {t_setup:.1f} s", file=sys.stderr)
+    if not a.ctc_last:
+        res.update(ctc_s=round(t_ctc, 2), ctc_rms_mm=ctc, ctc_fell=ctc_fell, target_mm=target)
+        print(f"CTC alone {ctc:.1f} mm ({t_ctc:.1f} s, outside the clock); target {target:.1f} "
+              f"mm; batch {tr.batch}; setup {t_setup:.1f} s", file=sys.stderr)
     for u in range(max_updates):
         tu = time.perf_counter()
         ts, m = tr.update(ts)
@@ -124,10 +139,20 @@ def main(argv=None) -> int:
               + f", σ=0 {row['eval_rms_mm']:.1f} mm"
               + f", elapsed {row['elapsed_s']:.1f} s", file=sys.stderr, flush=True)
         _write(a.out, res)
-        if row["eval_rms_mm"] is not None and row["eval_rms_mm"] <= target and not row["eval_fell"]:
+        if target is not None and _hit(row, target):
             res.update(reached=True, time_to_target_s=row["elapsed_s"],
                        rollouts_to_target=row["rollouts"], updates_to_target=u)
             break
+    if a.ctc_last:      # CTC alone now, and the first update that was at the target
+        ctc, ctc_fell, _, t_ctc = ctc_alone()
+        target = a.target_frac * ctc
+        res.update(ctc_s=round(t_ctc, 2), ctc_rms_mm=ctc, ctc_fell=ctc_fell, target_mm=target)
+        print(f"CTC alone {ctc:.1f} mm ({t_ctc:.1f} s, after the clock); target {target:.1f} mm",
+              file=sys.stderr)
+        hit = next((r for r in res["rows"] if _hit(r, target)), None)
+        if hit is not None:
+            res.update(reached=True, time_to_target_s=hit["elapsed_s"],
+                       rollouts_to_target=hit["rollouts"], updates_to_target=hit["update"])
     # one SAM episode at batch 1, as the sequential loop runs it (compiled once here, outside
     # the measured time-to-target)
     single = jax.jit(lambda th, k, p: tr.rollouts(th, k, 1, params=p))
