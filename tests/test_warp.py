@@ -6,7 +6,8 @@ same trajectory, sole forces and ZMP error to float32 accuracy over the 333 cont
 controller reads the same public fields from both; Warp's velocity stage is
 ``controller.com_velocity``).
 
-The Warp episode runs in a child process with XLA's CPU backend at -O1: under the suite's -O0
+The Warp episode runs in a child process with XLA's CPU backend at -O1, started as soon as the
+suite is collected (tests/conftest.py: it runs beside the other modules): under the suite's -O0
 (tests/conftest.py) the Warp program's trajectory departs from both its own -O1 run and the JAX
 implementation's (sole forces by up to 3.8 N, the ZMP by 2.2 mm, on jax 0.10.2, mujoco-mjx 3.17,
 warp-lang 1.18), while the JAX implementation gives the same trajectory at -O0 and -O1 (qpos
@@ -15,6 +16,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import jax
@@ -40,19 +42,42 @@ print(json.dumps(dict(warp=bool(tr.ep.warp), own_sim_model=tr.ep.mx_sim is not t
 """ % (KEYS,)
 
 
+_CHILD: dict = {}
+
+
+def start_early():
+    """Start the Warp episode's child process (once); tests/conftest.py calls this when the
+    suite is collected, so that it runs beside the other modules on the second core."""
+    if "p" in _CHILD:
+        return
+    out = Path(tempfile.mkdtemp(prefix="enac-jax-warp-test-")) / "warp.npz"
+    o1 = os.environ.get("XLA_FLAGS", "").replace("--xla_backend_optimization_level=0",
+                                                 "--xla_backend_optimization_level=1")
+    _CHILD["out"] = out
+    _CHILD["p"] = subprocess.Popen([sys.executable, "-c", _WARP_CHILD, str(out)], cwd=ROOT,
+                                   env=child_env(XLA_FLAGS=o1), stdout=subprocess.PIPE,
+                                   stderr=subprocess.PIPE, text=True)
+
+
+def stop_early():
+    """Kill the child if the session ends before the test collected it."""
+    p = _CHILD.get("p")
+    if p is not None and p.poll() is None:
+        p.kill()
+        p.communicate()
+
+
 def _ctc_traj(tr):
     st, fell, traj = tr.evaluate(tr.theta0, jax.random.PRNGKey(0), mode="ctc", record=True, n=1)
     return np.asarray(fell), jax.tree_util.tree_map(lambda x: np.asarray(x)[0], traj)
 
 
-def test_warp_episode_equals_jax_episode(quick_trainer, tmp_path):
-    out = tmp_path / "warp.npz"
-    o1 = os.environ.get("XLA_FLAGS", "").replace("--xla_backend_optimization_level=0",
-                                                 "--xla_backend_optimization_level=1")
-    p = subprocess.run([sys.executable, "-c", _WARP_CHILD, str(out)], cwd=ROOT,
-                       env=child_env(XLA_FLAGS=o1), capture_output=True, text=True, timeout=900)
-    assert p.returncode == 0, p.stderr[-3000:]
-    assert json.loads(p.stdout.strip().splitlines()[-1]) == {"warp": True, "own_sim_model": True}
+def test_warp_episode_equals_jax_episode(quick_trainer):
+    start_early()             # already running when the whole suite was collected
+    p, out = _CHILD["p"], _CHILD["out"]
+    stdout, stderr = p.communicate(timeout=900)
+    assert p.returncode == 0, stderr[-3000:]
+    assert json.loads(stdout.strip().splitlines()[-1]) == {"warp": True, "own_sim_model": True}
     with np.load(out) as z:
         fell_w, b = z["fell"], {k: z[k] for k in KEYS}
     # the JAX side: the quick config's own σ = 0 / CTC program (shared with the other modules)
