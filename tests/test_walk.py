@@ -121,6 +121,10 @@ def test_window_config():
     assert walk.feedforward_notice(cfg, 1) is None
     assert walk.feedforward_notice(config.load("quick", ["actor.time_basis=0"]), 12) is None
     assert walk.feedforward_notice(config.load("walk", ["actor.time_basis=8"]), 12) is None
+    # a push sweep on a walk that ends soon after the push says that later falls are missed
+    short = walk.push_notice(walk.PUSH_STEP + 2)
+    assert short is not None and f"--steps {walk.PUSH_STEP + 1 + walk.PUSH_STEPS_AFTER}" in short
+    assert walk.push_notice(walk.PUSH_STEP + 1 + walk.PUSH_STEPS_AFTER) is None
 
 
 def test_stabilised_walk_and_per_sole_metric(walked):

@@ -32,7 +32,9 @@ is bisected on a grid of ``PUSH_RESOLUTION`` N·s up to ``PUSH_MAX`` N·s; ``pus
 the largest grid impulse that every seed walks the whole window through, among the
 ``push_seeds`` seeds that walk it unpushed (a seed that falls without a push says nothing about
 pushes; the unpushed result already counts it) (the bisection assumes
-that surviving a push means surviving every smaller one in the same direction).
+that surviving a push means surviving every smaller one in the same direction). Falls can come
+several steps after the push; a walk that ends fewer than ``PUSH_STEPS_AFTER`` steps after it
+prints a note (``push_note`` in the JSON).
 
 All episodes run as one batch (``jax.vmap`` over the seeds' EnvParams); one compiled program
 serves the walk and every push of the sweep.
@@ -58,6 +60,9 @@ PUSH_RESOLUTION = 0.25       # N·s
 PUSH_MAX = 8.0               # N·s
 PUSH_STEP = 2                # the window's step (0-based) whose single support is pushed
 MAX_STEPS = 59               # gait.n_steps (<= 64) − window_step 3 − 2
+# steps after the pushed one that a push sweep should walk: the stabilised CTC falls from
+# outward pushes of 1 N·s two to four steps after the push (benchmarks/RESULTS.md §10)
+PUSH_STEPS_AFTER = 7
 
 
 def window_config(cfg: Config, controller: str, steps: int, nominal: bool = False) -> Config:
@@ -86,6 +91,17 @@ def feedforward_notice(cfg: Config, steps: int) -> str | None:
         return (f"note: this run's feedforward (actor.time_basis {cfg.actor.time_basis}) was "
                 f"learned on one step; the walk repeats it on each of the {steps} steps "
                 "(train on walking episodes, --config walk, for a walk)")
+    return None
+
+
+def push_notice(steps: int) -> str | None:
+    """The line ``walk --push-sweep`` prints when the walk ends fewer than PUSH_STEPS_AFTER steps
+    after the pushed one (a fall that comes later is not counted); else None."""
+    after = steps - (PUSH_STEP + 1)
+    if after < PUSH_STEPS_AFTER:
+        return (f"note: the walk ends {after} step(s) after the push; falls can come several "
+                f"steps later, so push_survived_ns can be too high (use --steps "
+                f"{PUSH_STEP + 1 + PUSH_STEPS_AFTER} or more)")
     return None
 
 
@@ -314,6 +330,10 @@ def walk(cfg: Config, controller: str, steps: int, seeds, run=None, theta=None,
     if note:
         out["note"] = note
     if push:
+        pnote = push_notice(steps)
+        if pnote:
+            print(pnote, file=sys.stderr, flush=True)
+            out["push_note"] = pnote
         walked = np.array([not r["fell"] for r in rows])
         out["push_seeds"] = int(walked.sum())       # the seeds the sweep counts
         if walked.any():
@@ -360,5 +380,5 @@ def main(args) -> int:
 
 
 __all__ = ["walk", "window_config", "feedforward_notice", "seed_conditions", "make_program",
-           "summary", "push_sweep", "episode_rows", "with_push", "compile_program", "DIRECTIONS",
+           "summary", "push_sweep", "push_notice", "episode_rows", "with_push", "compile_program", "DIRECTIONS",
            "CONTROLLERS", "DEFAULT_FIRST_SEED"]
