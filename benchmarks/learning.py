@@ -9,7 +9,8 @@ fixed deviation) at or below ``target_frac`` × CTC alone's on the same conditio
 
 CTC alone's error is a constant of the task (like the paper's CTC curve): it is computed first,
 outside the clock (``--ctc-last``: after the updates, so that what its program shares with the
-update, e.g. MuJoCo Warp's kernel compile with ``sim.impl: warp``, is inside the clock). The clock then starts before the Trainer is built, so model loading, the
+update, e.g. MuJoCo Warp's kernel compile with ``sim.impl: warp``, is inside the clock). The
+clock then starts before the Trainer is built, so model loading, the
 reference gait, the JIT compile of the update and every update are inside the reported time.
 The deterministic error is measured without a second compiled program: with ``train.probe``
 (set here) rollout 0 of every batch runs the ACTOR mean and is left out of the statistics, so
@@ -97,14 +98,14 @@ def main(argv=None) -> int:
     max_updates = a.max_updates or cfg.train.updates
     from enac_jax.run.evaluate import ctc_summary
 
-    def ctc_alone():
+    def ctc_alone() -> dict:
+        """CTC alone's error, its seconds and the target: the JSON's ctc_* and target_mm."""
         tc = time.perf_counter()
-        ctc_s, _, _ = ctc_summary(cfg)
-        return ctc_s["zmp_rms_mm"], int(ctc_s["fell"]), tc, time.perf_counter() - tc
-    ctc = target = None
-    if not a.ctc_last:
-        ctc, ctc_fell, tc, t_ctc = ctc_alone()
-        target = a.target_frac * ctc
+        s, _, _ = ctc_summary(cfg)
+        return dict(ctc_s=round(time.perf_counter() - tc, 2), ctc_rms_mm=s["zmp_rms_mm"],
+                    ctc_fell=int(s["fell"]), target_mm=a.target_frac * s["zmp_rms_mm"])
+    t_ready = time.perf_counter()
+    ctc = None if a.ctc_last else ctc_alone()
     t0 = time.perf_counter()
     tr = Trainer(cfg)
     ts = tr.init_state()
@@ -117,13 +118,13 @@ def main(argv=None) -> int:
                xla_flags=os.environ.get("XLA_FLAGS", ""), cache=a.cache,
                exported=programs.folder() is not None,
                batch=tr.batch, K=tr.K, horizon=tr.ep.horizon, learner=cfg.train.learner,
-               import_s=round((t0 if a.ctc_last else tc) - T_IMPORT, 2), setup_s=round(t_setup, 2),
-               ctc_last=a.ctc_last, target_frac=a.target_frac,
+               import_s=round(t_ready - T_IMPORT, 2), setup_s=round(t_setup, 2),
+               ctc_last=a.ctc_last, target_frac=a.target_frac, **(ctc or {}),
                rows=[], reached=False, time_to_target_s=None, rollouts_to_target=None)
-    if not a.ctc_last:
-        res.update(ctc_s=round(t_ctc, 2), ctc_rms_mm=ctc, ctc_fell=ctc_fell, target_mm=target)
-        print(f"CTC alone {ctc:.1f} mm ({t_ctc:.1f} s, outside the clock); target {target:.1f} "
-              f"mm; batch {tr.batch}; setup {t_setup:.1f} s", file=sys.stderr)
+    if ctc:
+        print(f"CTC alone {ctc['ctc_rms_mm']:.1f} mm ({ctc['ctc_s']:.1f} s, outside the clock); "
+              f"target {ctc['target_mm']:.1f} mm; batch {tr.batch}; setup {t_setup:.1f} s",
+              file=sys.stderr)
     for u in range(max_updates):
         tu = time.perf_counter()
         ts, m = tr.update(ts)
@@ -139,17 +140,16 @@ def main(argv=None) -> int:
               + f", σ=0 {row['eval_rms_mm']:.1f} mm"
               + f", elapsed {row['elapsed_s']:.1f} s", file=sys.stderr, flush=True)
         _write(a.out, res)
-        if target is not None and _hit(row, target):
+        if ctc and _hit(row, ctc["target_mm"]):
             res.update(reached=True, time_to_target_s=row["elapsed_s"],
                        rollouts_to_target=row["rollouts"], updates_to_target=u)
             break
     if a.ctc_last:      # CTC alone now, and the first update that was at the target
-        ctc, ctc_fell, _, t_ctc = ctc_alone()
-        target = a.target_frac * ctc
-        res.update(ctc_s=round(t_ctc, 2), ctc_rms_mm=ctc, ctc_fell=ctc_fell, target_mm=target)
-        print(f"CTC alone {ctc:.1f} mm ({t_ctc:.1f} s, after the clock); target {target:.1f} mm",
-              file=sys.stderr)
-        hit = next((r for r in res["rows"] if _hit(r, target)), None)
+        ctc = ctc_alone()
+        res.update(ctc)
+        print(f"CTC alone {ctc['ctc_rms_mm']:.1f} mm ({ctc['ctc_s']:.1f} s, after the clock); "
+              f"target {ctc['target_mm']:.1f} mm", file=sys.stderr)
+        hit = next((r for r in res["rows"] if _hit(r, ctc["target_mm"])), None)
         if hit is not None:
             res.update(reached=True, time_to_target_s=hit["elapsed_s"],
                        rollouts_to_target=hit["rollouts"], updates_to_target=hit["update"])

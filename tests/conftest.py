@@ -60,19 +60,20 @@ def quick_trainer():
     return Trainer(config.load("quick"))
 
 
+_EARLY: list = []      # the modules whose child processes pytest_collection_finish started
+
+
 def pytest_collection_finish(session):
     """Start the child processes of the collected modules that have one to start early
     (``start_early()``: test_warp.py's Warp episode, the suite's slowest single test), so that
     they run on the second core beside the modules before them."""
-    seen = set()
     for item in session.items:
         mod = getattr(item, "module", None)
-        if mod is not None and mod not in seen and hasattr(mod, "start_early"):
-            seen.add(mod)
+        if mod is not None and mod not in _EARLY and hasattr(mod, "start_early"):
+            _EARLY.append(mod)
             mod.start_early()
-    session.config._early_modules = seen
 
 
 def pytest_sessionfinish(session):
-    for mod in getattr(session.config, "_early_modules", ()):
+    for mod in _EARLY:
         mod.stop_early()

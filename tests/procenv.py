@@ -7,15 +7,24 @@ import os
 import jax
 
 
+def cache_vars() -> dict:
+    """The variables that point a child at tests/conftest.py's persistent XLA cache with its
+    thresholds (empty where the cache is off)."""
+    cache = jax.config.jax_compilation_cache_dir
+    if not cache:
+        return {}
+    return {"JAX_COMPILATION_CACHE_DIR": str(cache),
+            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": str(
+                jax.config.jax_persistent_cache_min_compile_time_secs),
+            "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": str(
+                jax.config.jax_persistent_cache_min_entry_size_bytes)}
+
+
 def child_env(**extra) -> dict:
     e = dict(os.environ)
-    cache = jax.config.jax_compilation_cache_dir
+    cache = cache_vars()
+    e.update(cache)
     if cache:
-        e["JAX_COMPILATION_CACHE_DIR"] = str(cache)
-        e["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = str(
-            jax.config.jax_persistent_cache_min_compile_time_secs)
-        e["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = str(
-            jax.config.jax_persistent_cache_min_entry_size_bytes)
-        e.setdefault("WARP_CACHE_PATH", str(cache) + "-warp")
+        e.setdefault("WARP_CACHE_PATH", cache["JAX_COMPILATION_CACHE_DIR"] + "-warp")
     e.update(extra)
     return e

@@ -19,8 +19,9 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import pytest
+
+from procenv import cache_vars
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ["compare", "gpu", "paper", "quick", "walk"]
@@ -40,14 +41,7 @@ def _env(target: Path) -> dict:
          and k not in ("PYTHONPATH", "PYTHONHOME", "PYTHONUSERBASE", "PYTHONSTARTUP")
          and not k.startswith("JAX_PERSISTENT_CACHE") and k != "JAX_COMPILATION_CACHE_DIR"}
     e.update(PYTHONPATH=str(target), PYTHONDONTWRITEBYTECODE="1", PIP_DISABLE_PIP_VERSION_CHECK="1")
-    # the suite's persistent compile cache (conftest.py) and its thresholds, for the subprocess
-    cache = jax.config.jax_compilation_cache_dir
-    if cache:
-        e["JAX_COMPILATION_CACHE_DIR"] = str(cache)
-        e["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = str(
-            jax.config.jax_persistent_cache_min_compile_time_secs)
-        e["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = str(
-            jax.config.jax_persistent_cache_min_entry_size_bytes)
+    e.update(cache_vars())    # the suite's persistent compile cache, for the subprocess
     return e
 
 

@@ -14,6 +14,7 @@ warp-lang 1.18), while the JAX implementation gives the same trajectory at -O0 a
 within 1e-6). The JAX side is the suite's own program, in this process."""
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -60,11 +61,14 @@ def start_early():
 
 
 def stop_early():
-    """Kill the child if the session ends before the test collected it."""
+    """At the session's end: kill the child if the test never collected it, and remove its
+    output folder."""
     p = _CHILD.get("p")
     if p is not None and p.poll() is None:
         p.kill()
         p.communicate()
+    if "out" in _CHILD:
+        shutil.rmtree(_CHILD["out"].parent, ignore_errors=True)
 
 
 def _ctc_traj(tr):

@@ -380,5 +380,5 @@ def main(args) -> int:
 
 
 __all__ = ["walk", "window_config", "feedforward_notice", "seed_conditions", "make_program",
-           "summary", "push_sweep", "push_notice", "episode_rows", "with_push", "compile_program", "DIRECTIONS",
-           "CONTROLLERS", "DEFAULT_FIRST_SEED"]
+           "summary", "push_sweep", "push_notice", "episode_rows", "with_push", "compile_program",
+           "DIRECTIONS", "CONTROLLERS", "DEFAULT_FIRST_SEED"]
