@@ -71,6 +71,10 @@ class SimConfig:
     # warp only: the most episodes one program steps at once (vmap batch per device); the
     # contact buffer is sized for that many
     warp_worlds: int = f(16384, lo=1, hi=1 << 22)
+    # warp only: who computes the position stages the controller reads (kinematics, com_pos)
+    # before each step: MuJoCo Warp's kernels (two more FFI calls per step) or MJX's JAX
+    # implementation inside the XLA program, from the Warp state's qpos and qvel
+    warp_kinematics: Literal["warp", "jax"] = "warp"
     # Joint-range constraints cost 36 extra solver rows; the reference stays inside the ranges,
     # so by default only the 32 sole-contact rows go to the solver (MJX speed).
     joint_limits: bool = False

@@ -291,6 +291,10 @@ class Episode:
                            else np.zeros_like(com_ref))
         self._d0 = (_warp_data(m, dev, cfg.sim.warp_worlds, int(np.size(spec.sole_geoms))) if self.warp
                     else mjx.make_data(self.mx, device=dev))
+        # sim.warp_kinematics: jax: a JAX-implementation Data the controller's position stages
+        # fill from the Warp state (the fields it does not read are dead code to XLA)
+        self._dj0 = (mjx.make_data(self.mx, device=dev)
+                     if self.warp and cfg.sim.warp_kinematics == "jax" else None)
         f32 = jnp.float32
         rng = np.random.default_rng(cfg.init.seed)
         fixed_dev = (jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.joint_dev, f32),
@@ -503,7 +507,10 @@ class Episode:
         """One control step. u: (n,) compensation torques on the n compensation joints."""
         mx, sp, p, cc = self.mx, self.spec, params, self.cfg.controller
         k = jnp.minimum(s.k, self.horizon - 1)
-        if self.warp:     # Warp exposes the position stages; the velocity stage is ours
+        if self._dj0 is not None:   # the position stages in JAX, on the Warp state's fields
+            dj = self._dj0.replace(**{f: getattr(s.d, f) for f in _STATE_FIELDS})
+            d = ctl.com_velocity(mx, mjx.com_pos(mx, mjx.kinematics(mx, dj)))
+        elif self.warp:   # Warp exposes the position stages; the velocity stage is ours
             d = ctl.com_velocity(mx, mjx.com_pos(self.mx_sim, mjx.kinematics(self.mx_sim, s.d)))
         else:
             d = mjx.fwd_position(mx, s.d)
@@ -565,7 +572,8 @@ class Episode:
         tau = p1.at[jnp.asarray(sp.comp_index)].add(u)
         tau = jnp.clip(tau, -p.torque_limit, p.torque_limit)
         on = (s.k >= p.push_window[0]) & (s.k < p.push_window[1])
-        d = d.replace(ctrl=tau, xfrc_applied=jnp.where(on, p.push_force, 0.0))
+        d = (s.d if self._dj0 is not None else d).replace(
+            ctrl=tau, xfrc_applied=jnp.where(on, p.push_force, 0.0))
         if self.warp:     # whole steps (the position stages again, then the rest, sensors included)
             for _ in range(self.cfg.sim.substeps):
                 d = mjx.step(self.mx_sim, d)
