@@ -35,6 +35,7 @@ from mujoco import mjx
 
 from . import controller as ctl
 from .. import distributed
+from .. import dynamics
 from . import stabiliser as stab
 from . import zmp
 from ..config import Config, ConfigError, resolve_path
@@ -289,6 +290,13 @@ class Episode:
         if com_vel_ref is None:
             com_vel_ref = (np.gradient(com_ref, r.dt, axis=0) if r.horizon > 1
                            else np.zeros_like(com_ref))
+        # the reset's stance-sole height from the package's own forward kinematics (one loop
+        # over the tree's depth in the program) rather than mjx.kinematics, whose per-level
+        # batches are about a third of the update's HLO for that one number
+        self._rb = dynamics.RigidBodyModel.from_mujoco(m)
+        site = int(self.spec.sole_sites[self.stance])
+        self._sole_body = int(m.site_bodyid[site])
+        self._sole_local = jnp.asarray(m.site_pos[site], jnp.float32)
         self._d0 = (_warp_data(m, dev, cfg.sim.warp_worlds, int(np.size(spec.sole_geoms))) if self.warp
                     else mjx.make_data(self.mx, device=dev))
         # sim.warp_kinematics: jax: a JAX-implementation Data the controller's position stages
@@ -476,10 +484,11 @@ class Episode:
         qpos = params.q0[0].at[self.leg_q].add(dq)
         qvel = params.dq0[0].at[self.leg_v].add(dv)
         d0 = _in_program(self._d0) if self.warp else self._d0
-        d = mjx.kinematics(self.mx_sim, d0.replace(qpos=qpos, qvel=qvel))
-        site = int(self.spec.sole_sites[self.stance])
+        xpos, xmat = dynamics.forward_kinematics(self._rb, qpos)
+        b = self._sole_body
+        sole_z = xpos[b, 2] + xmat[b, 2] @ self._sole_local
         # the stance sole starts at the static penetration of the soft contact under the weight
-        qpos = qpos.at[2].add(-(d.site_xpos[site, 2] - params.sole_z0))
+        qpos = qpos.at[2].add(-(sole_z - params.sole_z0))
         d = d0.replace(qpos=qpos, qvel=qvel)
         z = jnp.zeros((), jnp.float32)
         return EnvState(d=d, k=jnp.zeros((), jnp.int32), F=params.F0[0].reshape(2, 4),
