@@ -75,6 +75,10 @@ class SimConfig:
     # before each step: MuJoCo Warp's kernels (two more FFI calls per step) or MJX's JAX
     # implementation inside the XLA program, from the Warp state's qpos and qvel
     warp_kinematics: Literal["warp", "jax"] = "warp"
+    # MJX's JAX implementation's kinematics stage (body frames from qpos): tree, one lax.scan
+    # over the tree's depth (enac_jax.biped.kinematics; the same numbers to float rounding, a
+    # third of MJX's fusions there, so a shorter compile), or mjx, MJX's own mjx.kinematics
+    kinematics: Literal["tree", "mjx"] = "tree"
     # Joint-range constraints cost 36 extra solver rows; the reference stays inside the ranges,
     # so by default only the 32 sole-contact rows go to the solver (MJX speed).
     joint_limits: bool = False

@@ -34,6 +34,7 @@ from flax import struct
 from mujoco import mjx
 
 from . import controller as ctl
+from . import kinematics as kin
 from .. import distributed
 from .. import dynamics
 from . import stabiliser as stab
@@ -297,6 +298,8 @@ class Episode:
         site = int(self.spec.sole_sites[self.stance])
         self._sole_body = int(m.site_bodyid[site])
         self._sole_local = jnp.asarray(m.site_pos[site], jnp.float32)
+        # sim.kinematics: tree: the kinematics stage as one scan over the tree's depth
+        self._tree = (kin.plan(m) if cfg.sim.kinematics == "tree" and kin.supported(m) else None)
         self._d0 = (_warp_data(m, dev, cfg.sim.warp_worlds, int(np.size(spec.sole_geoms))) if self.warp
                     else mjx.make_data(self.mx, device=dev))
         # sim.warp_kinematics: jax: a JAX-implementation Data the controller's position stages
@@ -518,11 +521,12 @@ class Episode:
         k = jnp.minimum(s.k, self.horizon - 1)
         if self._dj0 is not None:   # the position stages in JAX, on the Warp state's fields
             dj = self._dj0.replace(**{f: getattr(s.d, f) for f in _STATE_FIELDS})
-            d = ctl.com_velocity(mx, mjx.com_pos(mx, mjx.kinematics(mx, dj)))
+            dj = mjx.kinematics(mx, dj) if self._tree is None else kin.kinematics(self._tree, mx, dj)
+            d = ctl.com_velocity(mx, mjx.com_pos(mx, dj))
         elif self.warp:   # Warp exposes the position stages; the velocity stage is ours
             d = ctl.com_velocity(mx, mjx.com_pos(self.mx_sim, mjx.kinematics(self.mx_sim, s.d)))
         else:
-            d = mjx.fwd_position(mx, s.d)
+            d = kin.fwd_position(self._tree, mx, s.d)
             d = mjx.fwd_velocity(mx, d)
         loaded = jnp.sum(s.F, axis=1) > 0.02 * self._weight
         sk = p.stance[k] if self.dynamic_stance else self.stance   # this sample's stance sole
