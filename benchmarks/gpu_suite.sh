@@ -18,6 +18,7 @@
 #               cold (the cache emptied first), then warm: time and rollouts until the σ = 0 RMS
 #               ZMP error is half CTC alone's (with SET=sim.impl=warp: --ctc-last, so that Warp's
 #               kernel compile is inside the clock) -> learning_cold.json/.log, learning_warm.json/.log;
+#               LEARN_ARGS is added to learning.py's arguments (e.g. --no-sequential);
 #               with LEARN_TRACED=1 also the same pair with --no-exported (the update traced in
 #               every process, on a cache of its own) -> learning_traced_{cold,warm}.json/.log
 #   solvers     (not in the default) per MJX solver setting of $SOLVERS (";"-separated sets of
@@ -118,7 +119,7 @@ for s in "${STEPS[@]}"; do
         rm -rf "$cache" "$cache-warp" "$cache-programs"
         for run in cold warm; do
           step "learning $v $run" "$DIR/learning_$tag$run.log" "$PY" benchmarks/learning.py \
-            --config "$CONFIG" "${SETS[@]}" "${flag[@]}" --max-updates 6 --cache "$cache" \
+            --config "$CONFIG" "${SETS[@]}" "${flag[@]}" ${LEARN_ARGS:-} --max-updates 6 --cache "$cache" \
             --out "$DIR/learning_$tag$run.json" \
             && show "$DIR/learning_$tag$run.json" ctc_rms_mm target_mm updates_to_target \
                  rollouts_to_target first_update_s update_s_median_warm time_to_target_s update_exported

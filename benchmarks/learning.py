@@ -50,6 +50,9 @@ def parse_args(argv=None):
     p.add_argument("--out", default=None)
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="persistent compile cache (default none: the cold time, compile included)")
+    p.add_argument("--no-sequential", action="store_true",
+                   help="leave out the batch-1 episode that estimates the sequential loop (its "
+                        "compile comes after the clock, but takes as long as the update's)")
     p.add_argument("--no-exported", action="store_true",
                    help="trace the update in every process (no exported program beside the "
                         "cache: enac_jax.run.programs), the baseline of a warm run")
@@ -155,22 +158,24 @@ def main(argv=None) -> int:
                        rollouts_to_target=hit["rollouts"], updates_to_target=hit["update"])
     # one SAM episode at batch 1, as the sequential loop runs it (compiled once here, outside
     # the measured time-to-target)
-    single = jax.jit(lambda th, k, p: tr.rollouts(th, k, 1, params=p))
-    one = lambda: jax.block_until_ready(single(ts.theta, k0, nominal))
-    one()
-    times = []
-    for _ in range(3):
-        t = time.perf_counter()
+    if not a.no_sequential:
+        single = jax.jit(lambda th, k, p: tr.rollouts(th, k, 1, params=p))
+        one = lambda: jax.block_until_ready(single(ts.theta, k0, nominal))
         one()
-        times.append(time.perf_counter() - t)
-    res["single_episode_s"] = statistics.median(times)
+        times = []
+        for _ in range(3):
+            t = time.perf_counter()
+            one()
+            times.append(time.perf_counter() - t)
+        res["single_episode_s"] = statistics.median(times)
     upd = [r["update_s"] for r in res["rows"][1:]] or [res["rows"][0]["update_s"]]
     res["update_s_median_warm"] = statistics.median(upd)
     res["first_update_s"] = res["rows"][0]["update_s"]
     # whether the update ran through its exported program (false: traced, e.g. not exportable)
     res["update_exported"] = tr.update.exported
     n = res["rollouts_to_target"] if res["reached"] else len(res["rows"]) * tr.batch
-    res["sequential_estimate_s"] = n * res["single_episode_s"]
+    if not a.no_sequential:
+        res["sequential_estimate_s"] = n * res["single_episode_s"]
     res["complete"] = True
     _write(a.out, res)
     print(json.dumps({k: v for k, v in res.items() if k != "rows"}, indent=1))
