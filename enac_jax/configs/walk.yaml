@@ -5,8 +5,9 @@
 # step left BAD and is learned from. Evaluate with `enac-jax walk --run RUN --controller learned`
 # against `--controller stabilised` (held-out seeds).
 #
-# This is the short CPU form: 4-step windows, 64 rollouts per update, 20 updates (32 rollouts:
-# 29.3 % below the stabilised CTC over five seeds, 64: 30.5 %; RESULTS §10). The full form
+# This is the short CPU form: 4-step windows, 96 rollouts per update, 20 updates (below the
+# stabilised CTC over five seeds, RESULTS §10: 96 rollouts 30.1 %, 64: 29.6 %; before the tree
+# kinematics 64: 30.5 %, 32: 29.3 %). The full form
 # on one GPU: --set gait.window_steps=20 --set gait.n_steps=25 --set enac.batch_size=4096
 controller:
   stabiliser: dcm
@@ -45,7 +46,7 @@ actor:
 # eps_kl 0.5, post_step_decay 0.9) did not learn on walking (RESULTS §10)
 enac:
   mode: batched
-  batch_size: 64
+  batch_size: 96
   exploration: parameter
   param_sigma: 0.1
   antithetic: true
