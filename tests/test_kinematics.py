@@ -56,3 +56,26 @@ def test_unsupported_joints_are_refused():
     assert not kin.supported(m)
     with pytest.raises(ValueError, match="hinge and free"):
         kin.plan(m)
+
+
+def test_fwd_position_equals_mjx_fwd_position(model):
+    """The whole position stage (the tree kinematics, then MJX's own com_pos … transmission)
+    against mjx.fwd_position, float32, at a configuration with the soles in contact: every
+    field of Data, contacts and constraint rows included."""
+    m = model
+    p = kin.plan(m)
+    mx = mjx.put_model(m)
+    q = m.qpos0.copy()
+    q[2] -= 0.01                                     # into the floor: sole contacts active
+    q[7:] += np.random.default_rng(5).uniform(-0.05, 0.05, m.nq - 7)
+    d = mjx.make_data(mx).replace(qpos=jnp.asarray(q, jnp.float32))
+    a = jax.jit(lambda d: mjx.fwd_position(mx, d))(d)
+    b = jax.jit(lambda d: kin.fwd_position(p, mx, d))(d)
+    assert float(jnp.min(a._impl.contact.dist)) < 0           # the soles do touch
+    for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(a), jax.tree_util.tree_leaves(b)):
+        x, y = np.asarray(x), np.asarray(y)
+        if x.dtype.kind == "f":
+            scale = max(1.0, float(np.max(np.abs(x), initial=0.0)))
+            np.testing.assert_allclose(y, x, atol=1e-5 * scale, err_msg=jax.tree_util.keystr(path))
+        else:
+            np.testing.assert_array_equal(y, x, err_msg=jax.tree_util.keystr(path))

@@ -5,7 +5,7 @@ joints in Python: for MEXONE (26 bodies, 36 hinges and a free joint) that is 12.
 and 338 fusions of optimised HLO, more than the rest of ``mjx.step`` together (~450 fusions), and
 XLA compiles every fusion into a kernel of its own. Here the bodies of one depth are one row of
 a padded plan, and ``lax.scan`` runs one row per iteration: one traced body for the whole tree
-(about 80 fusions), the same formulas.
+(4.2k instructions and 119 fusions at batch 64 on the CPU), the same formulas.
 
 The quantities are MuJoCo's (``mj_kinematics``, in MJX's quaternion form): for each body, its
 frame from the parent's, ``pos = pos_parent + rot(q_parent) body_pos`` and
