@@ -34,6 +34,11 @@
 #               --controller learned and stabilised on the same held-out seeds (20 steps, 32
 #               seeds) -> walk_train.log, walk_learned.json, walk_stabilised_walkcfg.json
 #
+#   compile     (not in the default) benchmarks/compile_time.py: the update's cold start (build,
+#               trace + lower, XLA compile, call, HLO size) per XLA flag setting of $COMPILE_FLAGS
+#               (";"-separated, "-" XLA's defaults; default
+#               "-;--xla_gpu_enable_triton_gemm=false"), each in a fresh process with no cache
+#               -> compile_time.json, compile_time.log
 #   ctc         (not in the default) benchmarks/ctc_table.py --forms hybrid: CTC alone's table
 #               (exact model and the default mismatch) -> ctc.json, ctc.log
 #
@@ -144,6 +149,10 @@ for s in "${STEPS[@]}"; do
           "$PY" benchmarks/ctc_table.py --config "$CONFIG" "${sets[@]}" --forms hybrid \
           --out "$DIR/${tag}_ctc.json" && grep -E '^\| hybrid' "$DIR/${tag}_ctc.log"
       done ;;
+    compile)
+      step compile "$DIR/compile_time.log" "$PY" benchmarks/compile_time.py --config "$CONFIG" \
+        "${SETS[@]}" "--flags=${COMPILE_FLAGS:--;--xla_gpu_enable_triton_gemm=false}" \
+        --out "$DIR/compile_time.json" && grep -E '^\|' "$DIR/compile_time.log" ;;
     ctc)
       step ctc "$DIR/ctc.log" "$PY" benchmarks/ctc_table.py --config "$CONFIG" "${SETS[@]}" \
         --forms hybrid --out "$DIR/ctc.json" && grep -E '^\| hybrid' "$DIR/ctc.log" ;;
@@ -175,7 +184,7 @@ for s in "${STEPS[@]}"; do
                cop_rms_x cop_rms_y walk_s seconds
       done ;;
     *)
-      echo "!! unknown step '$s' (throughput, profile, learning, solvers, ctc, walk, walktrain)"; failed=1 ;;
+      echo "!! unknown step '$s' (throughput, profile, learning, solvers, compile, ctc, walk, walktrain)"; failed=1 ;;
   esac
 done
 echo "== done ($(date -u +%T)): $DIR"
