@@ -35,13 +35,11 @@ ROOT = Path(__file__).resolve().parent.parent
 def child(config: str, overrides: list[str]) -> dict:
     t0 = time.perf_counter()
     from enac_jax.runtime import configure
-    configure(cache=False)
+    configure(cache=False)    # no compile cache, hence no exported program either
     import jax
 
     from enac_jax.config import load
-    from enac_jax.run import programs
     from enac_jax.run.trainer import Trainer
-    programs.ENABLED = False
     t_import = time.perf_counter() - t0
     cfg = load(config, overrides + ["train.probe=true"])
     t = time.perf_counter()

@@ -168,14 +168,13 @@ def main(argv=None) -> int:
             one()
             times.append(time.perf_counter() - t)
         res["single_episode_s"] = statistics.median(times)
+        n = res["rollouts_to_target"] if res["reached"] else len(res["rows"]) * tr.batch
+        res["sequential_estimate_s"] = n * res["single_episode_s"]
     upd = [r["update_s"] for r in res["rows"][1:]] or [res["rows"][0]["update_s"]]
     res["update_s_median_warm"] = statistics.median(upd)
     res["first_update_s"] = res["rows"][0]["update_s"]
     # whether the update ran through its exported program (false: traced, e.g. not exportable)
     res["update_exported"] = tr.update.exported
-    n = res["rollouts_to_target"] if res["reached"] else len(res["rows"]) * tr.batch
-    if not a.no_sequential:
-        res["sequential_estimate_s"] = n * res["single_episode_s"]
     res["complete"] = True
     _write(a.out, res)
     print(json.dumps({k: v for k, v in res.items() if k != "rows"}, indent=1))

@@ -5,7 +5,7 @@ joints in Python: for MEXONE (26 bodies, 36 hinges and a free joint) that is 12.
 and 338 fusions of optimised HLO, more than the rest of ``mjx.step`` together (~450 fusions), and
 XLA compiles every fusion into a kernel of its own. Here the bodies of one depth are one row of
 a padded plan, and ``lax.scan`` runs one row per iteration: one traced body for the whole tree
-(4.2k instructions and 119 fusions at batch 64 on the CPU), the same formulas.
+(4.2k instructions and 120 fusions at batch 64 on the CPU), the same formulas.
 
 The quantities are MuJoCo's (``mj_kinematics``, in MJX's quaternion form): for each body, its
 frame from the parent's, ``pos = pos_parent + rot(q_parent) body_pos`` and
@@ -14,8 +14,8 @@ axis, then the rotation about the anchor by ``qpos − qpos0`` (``quat ⊗ q(axi
 ``pos = anchor − rot(quat) jnt_pos``); a free joint sets the pose from ``qpos`` (its
 quaternion normalised, and written back to ``qpos``, as MuJoCo does). Then the inertial, geom and
 site frames (``local_to_global``). Only hinge and free joints are planned (those of the models
-here); :func:`supported` says whether a model has only those, and :func:`fwd_position` falls
-back to ``mjx.kinematics`` otherwise.
+here); :func:`supported` says whether a model has only those (``Episode`` uses
+``mjx.fwd_position`` otherwise).
 
 :func:`fwd_position` is ``mjx.fwd_position`` with this stage in place of ``mjx.kinematics``: the
 other stages are MJX's own public functions, in MJX's order.
@@ -124,6 +124,8 @@ def kinematics(p: TreePlan, mx, d):
     for a in p.free_qadr.tolist():
         qpos = qpos.at[a + 3:a + 7].set(_normalize(qpos[a + 3:a + 7]))
     dq = qpos - mx.qpos0.astype(dt)
+    # seven zeros appended: a slot's 7-number read at any qpos address stays in range
+    qpos_x = jnp.concatenate([qpos, jnp.zeros(7, dt)])
     pad3 = jnp.zeros((1, 3), dt)
     body_pos = jnp.concatenate([mx.body_pos.astype(dt), pad3])
     body_quat = jnp.concatenate([mx.body_quat.astype(dt), jnp.zeros((1, 4), dt)])
@@ -146,7 +148,7 @@ def kinematics(p: TreePlan, mx, d):
             jt, jid, qa = x["jtype"][:, k], x["jnt"][:, k], x["qadr"][:, k]
             hinge, free = (jt == _HINGE)[:, None], (jt == _FREE)[:, None]
             jp, ja = jnt_pos[jid], jnt_axis[jid]
-            qf = qpos[qa[:, None] + jnp.arange(7)]             # a free joint's 7 numbers
+            qf = qpos_x[qa[:, None] + jnp.arange(7)]           # a free joint's 7 numbers
             anchor = jnp.where(free, qf[:, :3], _rot(jp, quat) + pos)
             axis = jnp.where(free, jnp.asarray([0.0, 0.0, 1.0], dt), _rot(ja, quat))
             half = 0.5 * dq[qa][:, None]
@@ -180,8 +182,10 @@ def kinematics(p: TreePlan, mx, d):
 
 def fwd_position(p: TreePlan | None, mx, d):
     """``mjx.fwd_position(mx, d)`` (MJX's JAX implementation) with :func:`kinematics` as its
-    first stage (``p`` None: ``mjx.kinematics``)."""
-    d = mjx.kinematics(mx, d) if p is None else kinematics(p, mx, d)
+    first stage (``p`` None: ``mjx.fwd_position`` itself)."""
+    if p is None:
+        return mjx.fwd_position(mx, d)
+    d = kinematics(p, mx, d)
     for stage in (mjx.com_pos, mjx.camlight, mjx.tendon, mjx.crb, mjx.tendon_armature,
                   mjx.factor_m, mjx.collision, mjx.make_constraint, mjx.transmission):
         d = stage(mx, d)
