@@ -76,6 +76,7 @@ __all__ = [
     "inverse_dynamics",
     "point_jacobian",
     "forward_kinematics",
+    "body_frame",
     "perturbed",
     "inertial_errors",
     "JNT_FREE",
@@ -609,6 +610,47 @@ def forward_kinematics(rb: RigidBodyModel, qpos):
     qpos = qpos.astype(dtype)
     xpos, xmat, _ = _kinematics(rb, qpos, _cast(rb, dtype))
     return xpos, xmat
+
+
+def body_frame(rb: RigidBodyModel, qpos, body: int):
+    """The world frame of one body, ``(xpos (3,), xmat (3, 3))``: :func:`forward_kinematics`'s
+    row ``body``, computed along the path from the world to that body only.
+
+    The path is static, so the traced graph is a few products per joint on it (a leg's sole:
+    the free joint and six hinges), where the whole tree's scan is a program of its own
+    (~60 fusions on the CPU, once per batch)."""
+    qpos = jnp.asarray(qpos)
+    dtype = _dtype_of(qpos)
+    qpos = qpos.astype(dtype)
+    p = _cast(rb, dtype)
+    path, b = [], int(body)
+    while b > 0:
+        path.append(b)
+        b = rb.body_parent[b]
+    joints = {}
+    for j, jb in enumerate(rb.jnt_body):
+        joints.setdefault(jb, []).append(j)
+    pos, R = jnp.zeros(3, dtype), jnp.eye(3, dtype=dtype)
+    for b in reversed(path):
+        pos = pos + _mv(R, p["body_pos"][b])
+        R = _mm(R, _quat_to_mat(p["body_quat"][b]))
+        for j in joints.get(b, ()):
+            t, qa = rb.jnt_type[j], rb.jnt_qposadr[j]
+            axis, anchor = p["jnt_axis"][j], p["jnt_pos"][j]
+            if t == JNT_FREE:
+                pos, R = qpos[qa:qa + 3], _quat_to_mat(_normalize(qpos[qa + 3:qa + 7]))
+            elif t == JNT_SLIDE:
+                pos = pos + _mv(R, axis) * (qpos[qa] - p["qpos0"][qa])
+            else:                 # hinge or ball: a rotation about the anchor
+                if t == JNT_BALL:
+                    qloc = _normalize(qpos[qa:qa + 4])
+                else:
+                    half = 0.5 * (qpos[qa] - p["qpos0"][qa])
+                    qloc = jnp.concatenate([jnp.cos(half)[None], jnp.sin(half) * axis])
+                xanchor = _mv(R, anchor) + pos
+                R = _mm(R, _quat_to_mat(qloc))
+                pos = xanchor - _mv(R, anchor)
+    return pos, R
 
 
 # ---------------------------------------------------------------------- dynamics

@@ -18,6 +18,7 @@ import pytest
 from enac_jax.dynamics import (
     RigidBodyModel,
     bias_forces,
+    body_frame,
     forward_kinematics,
     inverse_dynamics,
     mass_matrix,
@@ -194,6 +195,23 @@ def test_against_mujoco_float64(path):
             # per-body check, so that no small body hides behind a large one
             for b in range(1, m.nbody):
                 assert rel_err(jac[b], ref["jac"][b]) < RTOL64, b
+
+
+@pytest.mark.parametrize("path", MODEL_PARAMS)
+def test_body_frame_against_mujoco_float64(path):
+    """``body_frame`` (the path from the world to one body) gives MuJoCo C's xpos / xmat of
+    every body of every test tree (MEXONE: its leaves, the soles and hands among them)."""
+    m, rb = load(path)
+    leaves = [b for b in range(1, m.nbody) if b not in set(rb.body_parent)]
+    bodies = leaves if m.nbody > 12 else range(1, m.nbody)
+    with jax.enable_x64(True):
+        qpos, qvel, qacc = random_state(m, 5, quat_scale=1.3)
+        ref = mujoco_reference(m, qpos, qvel, qacc)
+        q = jnp.asarray(qpos, jnp.float64)
+        for b in bodies:
+            pos, R = jax.jit(body_frame, static_argnums=2, compiler_options=FAST_COMPILE)(rb, q, b)
+            assert rel_err(pos, ref["xpos"][b]) < RTOL64, b
+            assert rel_err(R, ref["xmat"][b]) < RTOL64, b
 
 
 def test_unnormalised_quaternions_like_mujoco():

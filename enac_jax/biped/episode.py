@@ -487,9 +487,8 @@ class Episode:
         qpos = params.q0[0].at[self.leg_q].add(dq)
         qvel = params.dq0[0].at[self.leg_v].add(dv)
         d0 = _in_program(self._d0) if self.warp else self._d0
-        xpos, xmat = dynamics.forward_kinematics(self._rb, qpos)
-        b = self._sole_body
-        sole_z = xpos[b, 2] + xmat[b, 2] @ self._sole_local
+        xpos, xmat = dynamics.body_frame(self._rb, qpos, self._sole_body)
+        sole_z = xpos[2] + xmat[2] @ self._sole_local
         # the stance sole starts at the static penetration of the soft contact under the weight
         qpos = qpos.at[2].add(-(sole_z - params.sole_z0))
         d = d0.replace(qpos=qpos, qvel=qvel)
