@@ -311,3 +311,33 @@ def test_clamp_yaw_bounds_are_those_of_four_corner_forces():
     lift = jnp.asarray([0.1, 0.2, 0.5, 0.0, 0.0, 3.0])
     np.testing.assert_array_equal(np.asarray(ctl.clamp_yaw(lift, jnp.eye(3), jnp.zeros(2),
                                                            jnp.asarray([X, Y]), mu, 1.0)), lift)
+
+
+def _pendulum(v0, omega, room, T, gain=None, dt=1e-4):
+    """The linear inverted pendulum c̈ = ω² (c − p) from c = 0, ċ = v0 (a push), RK4 in float64;
+    the CoP p at the room's edge (gain None), or the capture law p = min(gain · ξ, room).
+    Returns the DCM ξ = c + ċ/ω at T."""
+    def f(x):
+        c, cd = x
+        xi = c + cd / omega
+        p = room if gain is None else min(gain * xi, room)
+        return np.array([cd, omega ** 2 * (c - p)])
+    x = np.array([0.0, v0])
+    for _ in range(int(round(T / dt))):
+        k1 = f(x); k2 = f(x + dt / 2 * k1); k3 = f(x + dt / 2 * k2); k4 = f(x + dt * k3)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x[0] + x[1] / omega
+
+
+def test_capture_offset_against_the_integrated_pendulum():
+    """capture_offset against the pendulum integrated numerically: with the CoP at the room's
+    edge the DCM ends capture_offset beyond it, and m ω room is the ankle's limit (a push just
+    below it is caught by a saturated capture law, one just above is not)."""
+    m, omega, room = 8.36, np.sqrt(9.81 / 0.48), 0.021
+    for J, t in ((2.0, 0.266), (1.2, 0.5), (0.9, 0.9)):
+        xi = _pendulum(J / m, omega, room, t)
+        assert abs((xi - room) - stab.capture_offset(J, m, omega, room, t)) < 1e-8
+    limit = m * omega * room
+    assert stab.capture_offset(0.99 * limit, m, omega, room, 5.0) == 0.0
+    assert abs(_pendulum(0.99 * limit / m, omega, room, 5.0, gain=2.0)) < 1e-3
+    assert _pendulum(1.01 * limit / m, omega, room, 5.0, gain=2.0) > 0.1

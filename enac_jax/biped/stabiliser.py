@@ -72,6 +72,21 @@ class DcmIndices:
     foot_body: jnp.ndarray      # (2,)
 
 
+def capture_offset(impulse, mass, omega, room, t_land):
+    """The landing offset [m] a push needs, on the linear inverted pendulum (numpy, float64).
+
+    A trunk impulse J [N·s] moves the DCM ξ = c + ċ/ω by e₀ = J / (m ω). With the CoP held at
+    the edge of the stance sole's room ``room`` [m] (its CoP limit beyond the planned ZMP in the
+    push's direction) the error then obeys ė = ω (e − room): it decays when e₀ ≤ room (the ankle
+    alone catches the push, offset 0) and otherwise grows as (e₀ − room) e^{ω t}, so the next
+    support in that direction, landing ``t_land`` [s] after the push, has to land
+    (e₀ − room) e^{ω t_land} beyond its plan for its own room to hold the DCM (capture-point
+    stepping, Pratt et al. 2006; the error dynamics of Englsberger, Ott & Albu-Schäffer 2015).
+    The largest impulse the ankle alone absorbs is ``mass · omega · room``. Arrays broadcast."""
+    e0 = np.asarray(impulse, np.float64) / (mass * omega)
+    return np.maximum(e0 - room, 0.0) * np.exp(omega * np.asarray(t_land, np.float64))
+
+
 def dcm_indices(m: mujoco.MjModel, spec) -> DcmIndices:
     dof, jnt = [], []
     for side in ("right", "left"):
@@ -199,5 +214,5 @@ def stabiliser_acceleration(sc, idx: DcmIndices, omega, dt, mx_hat, d, q0, dq0, 
     return da, integ, dict(com=c, com_vel=cd, dcm_dz=dz)
 
 
-__all__ = ["DcmIndices", "dcm_indices", "estimated_com", "dcm_error", "dcm_correction",
+__all__ = ["DcmIndices", "capture_offset", "dcm_indices", "estimated_com", "dcm_error", "dcm_correction",
            "stabiliser_acceleration", "step_offset", "leg_offset"]
