@@ -12,7 +12,9 @@ cache, so every figure is a cold one). The child times, for the Trainer's update
 * ``compile_s``: XLA's compile of that program (autotuning included);
 * ``first_call_s`` and ``call_s`` (the median of three more): running it;
 * ``hlo_ops`` and ``hlo_fusions``: the instructions of the optimised HLO, and the fusions among
-  them (about the kernels that LLVM and ptxas compile), a size for the compile.
+  them (about the kernels that LLVM and ptxas compile), a size for the compile;
+  ``hlo_fusions_by_stage`` the fusions per stage of the control step (:data:`STAGES`, as the
+  episode names them in the HLO's metadata).
 
 The time to the learning target on a cold start is about ``build_s + lower_s + compile_s`` plus
 a few update calls; ``benchmarks/learning.py`` measures the whole. A flag that makes the step
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -30,6 +33,31 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+# the stages of the control step as Episode.step / Episode.rollout name them (jax.named_scope,
+# jax.named_call): the optimised HLO's op_name metadata says which one each fusion comes from
+STAGES = ("reset", "position_velocity", "stabiliser", "computed_torque", "physics", "readout")
+
+
+def _unwrap(name: str) -> str:
+    """A scope's name without the transformations around it (``vmap(reset)`` -> ``reset``)."""
+    while (m := re.fullmatch(r"[\w.]+\((.*)\)", name)):
+        name = m.group(1)
+    return name
+
+
+def fusions_by_stage(lines: list[str]) -> dict:
+    """Fusions of the optimised HLO per stage of the step (the first stage named in a fusion's
+    op_name; ``other``: the rest of the step, the policy, the learner)."""
+    out = dict.fromkeys(STAGES + ("other",), 0)
+    for x in lines:
+        if " fusion(" not in x:
+            continue
+        m = re.search(r'op_name="([^"]*)"', x)
+        parts = [_unwrap(p) for p in m.group(1).split("/")] if m else []
+        out[next((p for p in parts if p in STAGES), "other")] += 1
+    return out
 
 
 def child(config: str, overrides: list[str]) -> dict:
@@ -56,8 +84,9 @@ def child(config: str, overrides: list[str]) -> dict:
         text = comp.as_text()
         lines = [x for x in text.splitlines() if " = " in x and not x.lstrip().startswith(("//", "#"))]
         ops, fusions = len(lines), sum(1 for x in lines if " fusion(" in x)
+        by_stage = fusions_by_stage(lines)
     except Exception:       # as_text is not offered for every backend
-        ops = fusions = None
+        ops = fusions = by_stage = None
     params = tr.update.params
     t = time.perf_counter()
     out = jax.block_until_ready(comp(ts, params))
@@ -70,6 +99,7 @@ def child(config: str, overrides: list[str]) -> dict:
     return dict(import_s=round(t_import, 2), build_s=round(build, 2), lower_s=round(lower, 2),
                 compile_s=round(compile_s, 2), first_call_s=round(first, 3),
                 call_s=round(statistics.median(calls), 3), hlo_ops=ops, hlo_fusions=fusions,
+                hlo_fusions_by_stage=by_stage,
                 batch=tr.batch, horizon=tr.ep.horizon, device=str(jax.devices()[0]),
                 jax=jax.__version__)
 
@@ -111,6 +141,9 @@ def main(argv=None) -> int:
         if a.out:
             a.out.parent.mkdir(parents=True, exist_ok=True)
             a.out.write_text(json.dumps(dict(config=a.config, overrides=a.overrides, rows=rows), indent=1))
+    for r in rows:
+        if r.get("hlo_fusions_by_stage"):
+            print(f"fusions by stage ({r['flags']}): {r['hlo_fusions_by_stage']}")
     print("| XLA flags | build s | lower s | compile s | first call s | call s | HLO ops | fusions |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:

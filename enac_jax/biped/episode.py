@@ -518,15 +518,17 @@ class Episode:
         """One control step. u: (n,) compensation torques on the n compensation joints."""
         mx, sp, p, cc = self.mx, self.spec, params, self.cfg.controller
         k = jnp.minimum(s.k, self.horizon - 1)
-        if self._dj0 is not None:   # the position stages in JAX, on the Warp state's fields
-            dj = self._dj0.replace(**{f: getattr(s.d, f) for f in _STATE_FIELDS})
-            dj = mjx.kinematics(mx, dj) if self._tree is None else kin.kinematics(self._tree, mx, dj)
-            d = ctl.com_velocity(mx, mjx.com_pos(mx, dj))
-        elif self.warp:   # Warp exposes the position stages; the velocity stage is ours
-            d = ctl.com_velocity(mx, mjx.com_pos(self.mx_sim, mjx.kinematics(self.mx_sim, s.d)))
-        else:
-            d = kin.fwd_position(self._tree, mx, s.d)
-            d = mjx.fwd_velocity(mx, d)
+        with jax.named_scope("position_velocity"):   # (names the stages in HLO and profiles)
+            if self._dj0 is not None:   # the position stages in JAX, on the Warp state's fields
+                dj = self._dj0.replace(**{f: getattr(s.d, f) for f in _STATE_FIELDS})
+                dj = (mjx.kinematics(mx, dj) if self._tree is None
+                      else kin.kinematics(self._tree, mx, dj))
+                d = ctl.com_velocity(mx, mjx.com_pos(mx, dj))
+            elif self.warp:   # Warp exposes the position stages; the velocity stage is ours
+                d = ctl.com_velocity(mx, mjx.com_pos(self.mx_sim, mjx.kinematics(self.mx_sim, s.d)))
+            else:
+                d = kin.fwd_position(self._tree, mx, s.d)
+                d = mjx.fwd_velocity(mx, d)
         loaded = jnp.sum(s.F, axis=1) > 0.02 * self._weight
         sk = p.stance[k] if self.dynamic_stance else self.stance   # this sample's stance sole
         if cc.contacts == "reference":
@@ -547,106 +549,110 @@ class Episode:
         mx_hat = p.hat.apply(mx)
         da, dcm_int, diag, foot_off = None, s.dcm_int, {}, s.foot_off
         q0k, dq0k = p.q0[k], p.dq0[k]
-        if cc.stabiliser == "dcm":
-            com = stab.estimated_com(mx_hat, d)
-            c_ref, cd_ref = p.com_ref[k], p.com_vel_ref[k]
-            if cc.dcm.step_gain > 0:
-                # step adjustment: the path (CoM / DCM reference) follows the soles' offsets by
-                # their planned share of the load; the swing sole's offset follows the DCM error
-                # from it; the legs' joint references follow each sole's offset from the path
-                dt = self.cfg.gait.control_dt
-                share = lambda j: zmp.load_shares(p.F0[j].reshape(2, 4))
-                shift = share(k) @ s.foot_off
-                shift_vel = (shift - share(jnp.maximum(k - 1, 0)) @ s.foot_off) / dt
-                z1 = jnp.zeros(1, c_ref.dtype)
-                c_ref = c_ref + jnp.concatenate([shift, z1])
-                cd_ref = cd_ref + jnp.concatenate([shift_vel, z1])
-                e_xi = stab.dcm_error(self._omega, com[0][:2], com[1][:2], c_ref[:2], cd_ref[:2])
-                foot_off = stab.step_offset(cc.dcm, s.foot_off, e_xi, 1 - sk, p.phase[k] == 0,
-                                            p.ss_left[k])
-                dq_leg, dv_leg = stab.leg_offset(sp, mx, d, foot_off - shift,
-                                                 (foot_off - s.foot_off) / dt - shift_vel)
-                legs = jnp.asarray(sp.leg_index.reshape(-1))
-                q0k = q0k.at[jnp.asarray(sp.joint_qpos)[legs]].add(dq_leg.reshape(-1))
-                dq0k = dq0k.at[jnp.asarray(sp.joint_dof)[legs]].add(dv_leg.reshape(-1))
-            da, dcm_int, diag = stab.stabiliser_acceleration(
-                cc.dcm, self._dcm_idx, self._omega, self.cfg.gait.control_dt, mx_hat, d,
-                q0k, dq0k, p.kp, p.kv, ctl.position_error(sp, d.qpos, q0k),
-                c_ref, cd_ref, s.dcm_int, 1 - sk, p.phase[k] == 0, com=com)
-            if cc.dcm.step_gain > 0:
-                diag = dict(diag, foot_off=foot_off)
-        p1 = ctl.computed_torque(sp, gains, mx, mx_hat, d, q0k, dq0k, p.ddq0[k],
-                                 in_contact, form=cc.form, contact_eps=cc.contact_eps,
-                                 double_support=p.phase[k] == 1,
-                                 stance=sk if cc.contacts == "stance" and cc.closed_form else None,
-                                 da=da, cop_box=self._cop_box, yaw=self._yaw,
-                                 ds_F0=p.F0[k].reshape(2, 4) if self._ds_planned else None)
+        with jax.named_scope("stabiliser"):
+            if cc.stabiliser == "dcm":
+                com = stab.estimated_com(mx_hat, d)
+                c_ref, cd_ref = p.com_ref[k], p.com_vel_ref[k]
+                if cc.dcm.step_gain > 0:
+                    # step adjustment: the path (CoM / DCM reference) follows the soles' offsets by
+                    # their planned share of the load; the swing sole's offset follows the DCM error
+                    # from it; the legs' joint references follow each sole's offset from the path
+                    dt = self.cfg.gait.control_dt
+                    share = lambda j: zmp.load_shares(p.F0[j].reshape(2, 4))
+                    shift = share(k) @ s.foot_off
+                    shift_vel = (shift - share(jnp.maximum(k - 1, 0)) @ s.foot_off) / dt
+                    z1 = jnp.zeros(1, c_ref.dtype)
+                    c_ref = c_ref + jnp.concatenate([shift, z1])
+                    cd_ref = cd_ref + jnp.concatenate([shift_vel, z1])
+                    e_xi = stab.dcm_error(self._omega, com[0][:2], com[1][:2], c_ref[:2],
+                                          cd_ref[:2])
+                    foot_off = stab.step_offset(cc.dcm, s.foot_off, e_xi, 1 - sk, p.phase[k] == 0,
+                                                p.ss_left[k])
+                    dq_leg, dv_leg = stab.leg_offset(sp, mx, d, foot_off - shift,
+                                                     (foot_off - s.foot_off) / dt - shift_vel)
+                    legs = jnp.asarray(sp.leg_index.reshape(-1))
+                    q0k = q0k.at[jnp.asarray(sp.joint_qpos)[legs]].add(dq_leg.reshape(-1))
+                    dq0k = dq0k.at[jnp.asarray(sp.joint_dof)[legs]].add(dv_leg.reshape(-1))
+                da, dcm_int, diag = stab.stabiliser_acceleration(
+                    cc.dcm, self._dcm_idx, self._omega, self.cfg.gait.control_dt, mx_hat, d,
+                    q0k, dq0k, p.kp, p.kv, ctl.position_error(sp, d.qpos, q0k),
+                    c_ref, cd_ref, s.dcm_int, 1 - sk, p.phase[k] == 0, com=com)
+                if cc.dcm.step_gain > 0:
+                    diag = dict(diag, foot_off=foot_off)
+        ctc = jax.named_call(ctl.computed_torque, name="computed_torque")
+        p1 = ctc(sp, gains, mx, mx_hat, d, q0k, dq0k, p.ddq0[k], in_contact, form=cc.form,
+                 contact_eps=cc.contact_eps, double_support=p.phase[k] == 1,
+                 stance=sk if cc.contacts == "stance" and cc.closed_form else None,
+                 da=da, cop_box=self._cop_box, yaw=self._yaw,
+                 ds_F0=p.F0[k].reshape(2, 4) if self._ds_planned else None)
         tau = p1.at[jnp.asarray(sp.comp_index)].add(u)
         tau = jnp.clip(tau, -p.torque_limit, p.torque_limit)
         on = (s.k >= p.push_window[0]) & (s.k < p.push_window[1])
         d = (s.d if self._dj0 is not None else d).replace(
             ctrl=tau, xfrc_applied=jnp.where(on, p.push_force, 0.0))
-        if self.warp:     # whole steps (the position stages again, then the rest, sensors included)
-            for _ in range(self.cfg.sim.substeps):
-                d = mjx.step(self.mx_sim, d)
-        else:
-            d = mjx.fwd_actuation(mx, d)
-            d = mjx.fwd_acceleration(mx, d)
-            d = mjx.solve(mx, d)
-            if self.cfg.sim.substeps == 1:   # the sole touch sensors (mjx.step computes its own)
-                d = mjx.sensor_acc(mx, d)
-            d = mjx.euler(mx, d)
-            for _ in range(self.cfg.sim.substeps - 1):
-                d = mjx.step(mx, d)
-        F = zmp.sole_forces(sp, d)
-        pts = zmp.sole_points_world(sp, d)[..., :2].reshape(8, 2)
-        if self.cfg.reward.zmp == "sole":     # eq. (2) per sole, weighted by its share of F0
-            dzs, w = zmp.sole_zmp_errors(F, p.F0[k].reshape(2, 4), sp.l1, sp.l2, sp.l3)
-            dz = jnp.sum(w[:, None] * dzs, axis=0)
-            r = jnp.sum(w * jax.vmap(reward_fn)(dzs[:, 0], dzs[:, 1]))
-        else:
-            dz = zmp.zmp_error(F.reshape(8), p.F0[k], pts)
-            r = reward_fn(dz[0], dz[1])
-        finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.isfinite(F))
-        fell_now = ~finite | self._fallen(d)
-        live = ~s.done & ~fell_now
-        new_d = _freeze(live, d, s.d, self.warp)
-        cop, Fr = zmp.center_of_pressure(F.reshape(8), pts)
-        active = F.reshape(8) > 0.01 * self._weight
-        margin = zmp.support_polygon_margin(cop, pts, active)
-        q, v = new_d.qpos, new_d.qvel
-        kk = jnp.minimum(k + 1, self.horizon - 1)
-        x_in = dz                            # the ACTOR's input at the next control step
-        if self.cfg.actor.double_support_input == "soles":
-            # in double support: Δx of the trailing sole (the stance sole until lift-off) and of
-            # the leading one, the second on the y input's scale
-            ts = p.stance[kk] if self.dynamic_stance else self.stance
-            ratio = self.cfg.actor.input_scale_x / self.cfg.actor.input_scale_y
-            soles = jnp.stack([dzs[ts, 0], dzs[1 - ts, 0] * ratio])
-            x_in = jnp.where(p.phase[kk] == 1, soles, dz)
-        out = dict(
-            dzmp=jnp.where(live, dz, 0.0), actor_in=x_in, r=jnp.where(live, r, 0.0),
-            inside=live & (margin >= 0.002),
-            qerr_pos=p.q0[kk][self._pos_q] - q[self._pos_q],
-            qerr_comp=p.q0[kk][self._comp_q] - q[self._comp_q],
-            verr_comp=p.dq0[kk][self._comp_v] - v[self._comp_v],
-            qerr_leg=p.q0[kk][self.leg_q] - q[self.leg_q],
-            verr_leg=p.dq0[kk][self.leg_v] - v[self.leg_v],
-            tau_comp=tau[jnp.asarray(sp.comp_index)], live=live, phase=p.phase[k],
-            F=F, base_err=ctl.position_error(sp, q, p.q0[kk])[:6],
-            # for replay and the video's markers: the state after the step (frozen after a
-            # fall), the sensing points the forces F were measured at (world, (2, 4, 3)) and
-            # the reference ZMP dzmp is measured against (CoP of F0 on those points, world xy)
-            qpos=q, sole_pts=zmp.sole_points_world(sp, d),
-            zmp_ref=zmp.center_of_pressure(p.F0[k], pts)[0],
-            cop=cop, **diag,
-        )
-        ns = EnvState(d=new_d, k=s.k + 1,
-                      F=jnp.where(live, F, s.F), dzmp=jnp.where(live, x_in, s.dzmp),
-                      r=jnp.where(live, r, s.r), done=s.done | fell_now,
-                      fell=s.fell | (fell_now & ~s.done),
-                      dcm_int=jnp.where(live, dcm_int, s.dcm_int),
-                      foot_off=jnp.where(live, foot_off, s.foot_off))
+        with jax.named_scope("physics"):
+            if self.warp:   # whole steps (the position stages again, then the rest, sensors too)
+                for _ in range(self.cfg.sim.substeps):
+                    d = mjx.step(self.mx_sim, d)
+            else:
+                d = mjx.fwd_actuation(mx, d)
+                d = mjx.fwd_acceleration(mx, d)
+                d = mjx.solve(mx, d)
+                if self.cfg.sim.substeps == 1:   # the sole touch sensors (mjx.step has its own)
+                    d = mjx.sensor_acc(mx, d)
+                d = mjx.euler(mx, d)
+                for _ in range(self.cfg.sim.substeps - 1):
+                    d = mjx.step(mx, d)
+        with jax.named_scope("readout"):
+            F = zmp.sole_forces(sp, d)
+            pts = zmp.sole_points_world(sp, d)[..., :2].reshape(8, 2)
+            if self.cfg.reward.zmp == "sole":     # eq. (2) per sole, weighted by its share of F0
+                dzs, w = zmp.sole_zmp_errors(F, p.F0[k].reshape(2, 4), sp.l1, sp.l2, sp.l3)
+                dz = jnp.sum(w[:, None] * dzs, axis=0)
+                r = jnp.sum(w * jax.vmap(reward_fn)(dzs[:, 0], dzs[:, 1]))
+            else:
+                dz = zmp.zmp_error(F.reshape(8), p.F0[k], pts)
+                r = reward_fn(dz[0], dz[1])
+            finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel)) & jnp.all(jnp.isfinite(F))
+            fell_now = ~finite | self._fallen(d)
+            live = ~s.done & ~fell_now
+            new_d = _freeze(live, d, s.d, self.warp)
+            cop, Fr = zmp.center_of_pressure(F.reshape(8), pts)
+            active = F.reshape(8) > 0.01 * self._weight
+            margin = zmp.support_polygon_margin(cop, pts, active)
+            q, v = new_d.qpos, new_d.qvel
+            kk = jnp.minimum(k + 1, self.horizon - 1)
+            x_in = dz                            # the ACTOR's input at the next control step
+            if self.cfg.actor.double_support_input == "soles":
+                # in double support: Δx of the trailing sole (the stance sole until lift-off) and of
+                # the leading one, the second on the y input's scale
+                ts = p.stance[kk] if self.dynamic_stance else self.stance
+                ratio = self.cfg.actor.input_scale_x / self.cfg.actor.input_scale_y
+                soles = jnp.stack([dzs[ts, 0], dzs[1 - ts, 0] * ratio])
+                x_in = jnp.where(p.phase[kk] == 1, soles, dz)
+            out = dict(
+                dzmp=jnp.where(live, dz, 0.0), actor_in=x_in, r=jnp.where(live, r, 0.0),
+                inside=live & (margin >= 0.002),
+                qerr_pos=p.q0[kk][self._pos_q] - q[self._pos_q],
+                qerr_comp=p.q0[kk][self._comp_q] - q[self._comp_q],
+                verr_comp=p.dq0[kk][self._comp_v] - v[self._comp_v],
+                qerr_leg=p.q0[kk][self.leg_q] - q[self.leg_q],
+                verr_leg=p.dq0[kk][self.leg_v] - v[self.leg_v],
+                tau_comp=tau[jnp.asarray(sp.comp_index)], live=live, phase=p.phase[k],
+                F=F, base_err=ctl.position_error(sp, q, p.q0[kk])[:6],
+                # for replay and the video's markers: the state after the step (frozen after a
+                # fall), the sensing points the forces F were measured at (world, (2, 4, 3)) and
+                # the reference ZMP dzmp is measured against (CoP of F0 on those points, world xy)
+                qpos=q, sole_pts=zmp.sole_points_world(sp, d),
+                zmp_ref=zmp.center_of_pressure(p.F0[k], pts)[0],
+                cop=cop, **diag,
+            )
+            ns = EnvState(d=new_d, k=s.k + 1,
+                          F=jnp.where(live, F, s.F), dzmp=jnp.where(live, x_in, s.dzmp),
+                          r=jnp.where(live, r, s.r), done=s.done | fell_now,
+                          fell=s.fell | (fell_now & ~s.done),
+                          dcm_int=jnp.where(live, dcm_int, s.dcm_int),
+                          foot_off=jnp.where(live, foot_off, s.foot_off))
         return ns, out
 
     # ------------------------------------------------------------------ rollout
@@ -669,7 +675,8 @@ class Episode:
         k_reset, k_run = jax.random.split(key)
         if self.cfg.model_error.per_rollout:
             params = self.draw_model(params, jax.random.fold_in(k_reset, 1))
-        s0 = self.reset(params, k_reset)
+        with jax.named_scope("reset"):
+            s0 = self.reset(params, k_reset)
         penalty = self.cfg.reward.fall_penalty
         K = 0 if theta is None else theta.shape[0]
         psi0 = jnp.zeros((K,), jnp.float32)
