@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
+from enac_jax.biped import controller as ctl
 from enac_jax.biped import kinematics as kin
 from enac_jax.biped.robot import load_model
 from enac_jax.config import resource_path
@@ -79,3 +80,34 @@ def test_fwd_position_equals_mjx_fwd_position(model):
             np.testing.assert_allclose(y, x, atol=1e-5 * scale, err_msg=jax.tree_util.keystr(path))
         else:
             np.testing.assert_array_equal(y, x, err_msg=jax.tree_util.keystr(path))
+
+
+def test_fwd_velocity_equals_mjx_fwd_velocity(model):
+    """The velocity stage on public fields (controller.fwd_velocity: com_velocity, passive, the
+    bias forces of one Newton-Euler pass) against mjx.fwd_velocity, float32, at a moving
+    configuration with the soles in contact: every field of Data but MJX's private actuator
+    and tendon velocities, which MEXONE's motors and sensors never read."""
+    m = model
+    assert ctl.velocity_stage_supported(m)
+    mx = mjx.put_model(m)
+    rng = np.random.default_rng(7)
+    q = m.qpos0.copy()
+    q[2] -= 0.01
+    q[7:] += rng.uniform(-0.05, 0.05, m.nq - 7)
+    d = mjx.make_data(mx).replace(qpos=jnp.asarray(q, jnp.float32),
+                                  qvel=jnp.asarray(rng.uniform(-1, 1, m.nv), jnp.float32))
+    d = jax.jit(lambda d: kin.fwd_position(kin.plan(m), mx, d))(d)
+    a = jax.jit(lambda d: mjx.fwd_velocity(mx, d))(d)
+    b = jax.jit(lambda d: ctl.fwd_velocity(mx, d))(d)
+    assert float(jnp.max(jnp.abs(a.qfrc_bias))) > 1.0 and float(jnp.max(jnp.abs(a.cdof_dot))) > 0.1
+    skip = ("actuator_velocity", "ten_velocity")
+    for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(a), jax.tree_util.tree_leaves(b)):
+        name = jax.tree_util.keystr(path)
+        if name.endswith(skip):
+            continue
+        x, y = np.asarray(x), np.asarray(y)
+        if x.dtype.kind == "f":
+            scale = max(1.0, float(np.max(np.abs(x), initial=0.0)))
+            np.testing.assert_allclose(y, x, atol=1e-5 * scale, err_msg=name)
+        else:
+            np.testing.assert_array_equal(y, x, err_msg=name)

@@ -151,6 +151,32 @@ def _tree_levels(parent):
     return [np.nonzero(depth == k)[0] for k in range(depth.max() + 1)]
 
 
+def _ancestors(parent) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs (b, a) of the tree with a = b or a above it, the world included (two int
+    arrays). A sum down the tree (each body its parent's value plus its own) is, for every b,
+    the sum of the values of its pairs' a, and a sum up the tree (each body its own plus its
+    children's) the same with the roles swapped (:func:`_tree_sum`): one gather and one
+    scatter-add for all levels, where a sweep traces each level on its own."""
+    parent = np.asarray(parent)
+    pairs = []
+    for b in range(len(parent)):
+        a = b
+        while a > 0:
+            pairs.append((b, a))
+            a = parent[a]
+        pairs.append((b, 0))
+    return tuple(np.asarray(x, np.int32) for x in zip(*sorted(set(pairs))))
+
+
+def _tree_sum(pairs, x, down: bool):
+    """Per body, the sum of ``x`` (nbody, k) over the bodies above it and itself (``down``:
+    the root's value reaches every body) or below it and itself (up: the leaves' values reach
+    the root)."""
+    b, a = pairs
+    src, dst = (a, b) if down else (b, a)
+    return jax.ops.segment_sum(x[jnp.asarray(src)], jnp.asarray(dst), x.shape[0])
+
+
 def _inert_mul(i, v):
     """A cinert (10,) times a motion (6,): the force (torque, force)."""
     inr = i[jnp.array([[0, 3, 4], [3, 1, 5], [4, 5, 2]])]
@@ -164,36 +190,47 @@ def _motion_cross_force(v, f):
                             jnp.cross(v[:3], f[3:])))
 
 
-def _rne(m, d, cinert, qacc):
+def _rne(m, d, cinert, qacc, pairs: bool = False):
     """Recursive Newton-Euler with link inertias ``cinert`` (nbody, 10): M qacc + c (nv,)
     (MuJoCo's mj_rne with flg_acc, without the armature), from the public kinematics of ``d``
-    (cdof, cdof_dot, cvel, qvel: frames at each tree's subtree CoM). The two tree sweeps go
-    level by level: the link accelerations down from the root, the link forces summed up from
-    the leaves."""
+    (cdof, cdof_dot, cvel, qvel: frames at each tree's subtree CoM). The two tree sweeps, the
+    link accelerations down from the root and the link forces up from the leaves, go level by
+    level, or (``pairs``) each as one sum over the tree's (body, ancestor) pairs
+    (:func:`_tree_sum`: a smaller program, ~9 % slower per step on the CPU)."""
     parent = np.asarray(m.body_parentid)
     dof_body = np.asarray(m.dof_bodyid)
     nbody = len(parent)
     levels = _tree_levels(parent)
-    # per body: Σ over its dofs of cdof_dot q̇ and of cdof q̈ (grouped by the number of dofs)
-    ndof = np.bincount(dof_body, minlength=nbody)
-    vel = jnp.zeros((nbody, 6), d.cdof.dtype)
-    acc = jnp.zeros((nbody, 6), d.cdof.dtype)
-    for k in sorted(set(ndof[ndof > 0].tolist())):
-        bodies = np.nonzero(ndof == k)[0]
-        dofs = np.stack([np.nonzero(dof_body == b)[0] for b in bodies])        # (n, k)
-        vel = vel.at[bodies].set(jnp.sum(d.cdof_dot[dofs] * d.qvel[dofs][..., None], axis=1))
-        acc = acc.at[bodies].set(jnp.sum(d.cdof[dofs] * qacc[dofs][..., None], axis=1))
     g = jnp.zeros(3, d.cdof.dtype) if m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_GRAVITY \
         else -m.opt.gravity
-    cacc = jnp.zeros((nbody, 6), d.cdof.dtype).at[0].set(jnp.concatenate([jnp.zeros(3, g.dtype), g]))
-    for ids in levels[1:]:
-        cacc = cacc.at[ids].set(cacc[parent[ids]] + vel[ids] + acc[ids])
+    g6 = jnp.concatenate([jnp.zeros(3, g.dtype), g])
+    if pairs:
+        # per body: Σ over its dofs of cdof_dot q̇ + cdof q̈; the world's entry is gravity
+        own = jax.ops.segment_sum(d.cdof_dot * d.qvel[:, None] + d.cdof * qacc[:, None],
+                                  jnp.asarray(dof_body), nbody)
+        cacc = _tree_sum(_ancestors(parent), own.at[0].set(g6), down=True)
+    else:
+        # per body: Σ over its dofs of cdof_dot q̇ and of cdof q̈ (grouped by the number of dofs)
+        ndof = np.bincount(dof_body, minlength=nbody)
+        vel = jnp.zeros((nbody, 6), d.cdof.dtype)
+        acc = jnp.zeros((nbody, 6), d.cdof.dtype)
+        for k in sorted(set(ndof[ndof > 0].tolist())):
+            bodies = np.nonzero(ndof == k)[0]
+            dofs = np.stack([np.nonzero(dof_body == b)[0] for b in bodies])        # (n, k)
+            vel = vel.at[bodies].set(jnp.sum(d.cdof_dot[dofs] * d.qvel[dofs][..., None], axis=1))
+            acc = acc.at[bodies].set(jnp.sum(d.cdof[dofs] * qacc[dofs][..., None], axis=1))
+        cacc = jnp.zeros((nbody, 6), d.cdof.dtype).at[0].set(g6)
+        for ids in levels[1:]:
+            cacc = cacc.at[ids].set(cacc[parent[ids]] + vel[ids] + acc[ids])
     loc = jax.vmap(lambda i, a, v: _inert_mul(i, a) + _motion_cross_force(v, _inert_mul(i, v)))(
         cinert, cacc, d.cvel)
-    cfrc = loc
-    for lo, hi in zip(levels[-2::-1], levels[:0:-1]):       # (parent level, child level), leaves up
-        pos = np.searchsorted(lo, parent[hi])
-        cfrc = cfrc.at[lo].set(loc[lo] + jax.ops.segment_sum(cfrc[hi], pos, len(lo)))
+    if pairs:
+        cfrc = _tree_sum(_ancestors(parent), loc, down=False)
+    else:
+        cfrc = loc
+        for lo, hi in zip(levels[-2::-1], levels[:0:-1]):   # (parent level, child level), leaves up
+            pos = np.searchsorted(lo, parent[hi])
+            cfrc = cfrc.at[lo].set(loc[lo] + jax.ops.segment_sum(cfrc[hi], pos, len(lo)))
     return jax.vmap(jnp.dot)(d.cdof, cfrc[dof_body])
 
 
@@ -203,7 +240,7 @@ def _motion_cross(v, a):
 
 
 def _velocity_plan(m):
-    """Static index plan of :func:`com_velocity`: the tree levels, and per dof the dofs of its
+    """Static index plan of :func:`com_velocity`: per dof the dofs of its
     body that come before its joint group (padded with ``nv``). A joint group is a hinge or
     slide dof, a ball joint's three dofs, or a free joint's translation or rotation (mj_comVel
     moves the velocity on between groups, not between the dofs of one group)."""
@@ -221,30 +258,59 @@ def _velocity_plan(m):
     for i, b in enumerate(before):
         idx[i, :len(b)] = b
     free_lin = free & (sub == 0)
-    return _tree_levels(np.asarray(m.body_parentid)), idx, free_lin
+    return idx, free_lin
 
 
-def com_velocity(m, d):
+def com_velocity(m, d, pairs: bool = False):
     """``d`` with ``cvel`` and ``cdof_dot`` (MuJoCo's mj_comVel, MJX's ``com_vel``) from its
-    public ``cdof`` and ``qvel``: the link velocities summed down the tree, level by level, and
+    public ``cdof`` and ``qvel``: the link velocities summed down the tree (level by level, or
+    with ``pairs`` one sum over the tree's (body, ancestor) pairs), and
     each dof's cdof_dot the cross product of the velocity before its joint group with its cdof
     (zero for a free joint's translation). Pure JAX on public fields, for an implementation
     whose position stages leave these to the caller (MJX's Warp backend exposes ``kinematics``
     and ``com_pos``, not ``com_vel``)."""
-    levels, idx, free_lin = _velocity_plan(m)
+    idx, free_lin = _velocity_plan(m)
     parent = np.asarray(m.body_parentid)
     dof_body = np.asarray(m.dof_bodyid)
     nbody = len(parent)
     v = d.cdof * d.qvel[:, None]                                     # (nv, 6)
     body_v = jax.ops.segment_sum(v, jnp.asarray(dof_body), nbody)
-    cvel = jnp.zeros((nbody, 6), v.dtype)
-    for ids in levels[1:]:
-        cvel = cvel.at[ids].set(cvel[parent[ids]] + body_v[ids])
+    if pairs:                                                        # the world's row is zero
+        cvel = _tree_sum(_ancestors(parent), body_v, down=True)
+    else:
+        cvel = jnp.zeros((nbody, 6), v.dtype)
+        for ids in _tree_levels(parent)[1:]:
+            cvel = cvel.at[ids].set(cvel[parent[ids]] + body_v[ids])
     vpad = jnp.concatenate([v, jnp.zeros((1, 6), v.dtype)])
     pre = cvel[parent[dof_body]] + jnp.sum(vpad[idx], axis=1)
     cdof_dot = jax.vmap(_motion_cross)(pre, d.cdof)
     cdof_dot = jnp.where(jnp.asarray(free_lin)[:, None], 0.0, cdof_dot)
     return d.replace(cvel=cvel, cdof_dot=cdof_dot)
+
+
+def velocity_stage_supported(m: mujoco.MjModel) -> bool:
+    """Whether :func:`fwd_velocity` equals MJX's for this model: no tendons, and actuators and
+    sensors that do not read an actuator's velocity (MJX's stage also sets its private
+    actuator and tendon velocities, which only those read)."""
+    T = mujoco.mjtGain, mujoco.mjtBias, mujoco.mjtDyn
+    plain = (np.all(m.actuator_gaintype == int(T[0].mjGAIN_FIXED))
+             and np.all(m.actuator_biastype == int(T[1].mjBIAS_NONE))
+             and np.all(m.actuator_dyntype == int(T[2].mjDYN_NONE)))
+    return bool(m.ntendon == 0 and plain
+                and not np.any(m.sensor_type == int(mujoco.mjtSensor.mjSENS_ACTUATORVEL)))
+
+
+def fwd_velocity(mx, d):
+    """MJX's velocity stage (``mjx.fwd_velocity``, JAX implementation) on public fields, for a
+    model of :func:`velocity_stage_supported`: :func:`com_velocity`, ``mjx.passive``, and the
+    bias forces ``qfrc_bias`` (mj_rne without acceleration: gravity, Coriolis and centrifugal)
+    from one Newton-Euler pass of ``mx`` (:func:`_rne`, each tree sum one sum over the tree's
+    (body, ancestor) pairs, where MJX traces each level of the tree on its own). ``d``: after the
+    position stage."""
+    d = mjx.passive(mx, com_velocity(mx, d, pairs=True))
+    off = d.xipos - d.subtree_com[np.asarray(mx.body_rootid)]
+    cinert = jax.vmap(_inert_com)(mx.body_inertia, d.ximat, off, mx.body_mass)
+    return d.replace(qfrc_bias=_rne(mx, d, cinert, jnp.zeros_like(d.qvel), pairs=True))
 
 
 def estimated_rne(mx_hat, d, qacc):
@@ -458,4 +524,5 @@ def computed_torque(spec: RobotSpec, gains: Gains, mx, mx_hat, d, q0, dq0, ddq0,
 
 __all__ = ["EstimatedInertia", "estimated_inertia", "perturbed_inertia", "make_gains", "computed_torque",
            "estimated_rne", "position_error", "desired_acceleration", "contact_jacobian",
-           "stance_torque", "double_support_torque", "clamp_cop", "clamp_yaw"]
+           "stance_torque", "double_support_torque", "clamp_cop", "clamp_yaw", "com_velocity",
+           "fwd_velocity", "velocity_stage_supported"]

@@ -300,6 +300,8 @@ class Episode:
         self._sole_local = jnp.asarray(m.site_pos[site], jnp.float32)
         # sim.kinematics: tree: the kinematics stage as one scan over the tree's depth
         self._tree = (kin.plan(m) if cfg.sim.kinematics == "tree" and kin.supported(m) else None)
+        self._velocity = (ctl.fwd_velocity if cfg.sim.velocity == "tree"
+                          and ctl.velocity_stage_supported(m) else mjx.fwd_velocity)
         self._d0 = (_warp_data(m, dev, cfg.sim.warp_worlds, int(np.size(spec.sole_geoms))) if self.warp
                     else mjx.make_data(self.mx, device=dev))
         # sim.warp_kinematics: jax: a JAX-implementation Data the controller's position stages
@@ -528,7 +530,7 @@ class Episode:
                 d = ctl.com_velocity(mx, mjx.com_pos(self.mx_sim, mjx.kinematics(self.mx_sim, s.d)))
             else:
                 d = kin.fwd_position(self._tree, mx, s.d)
-                d = mjx.fwd_velocity(mx, d)
+                d = self._velocity(mx, d)
         loaded = jnp.sum(s.F, axis=1) > 0.02 * self._weight
         sk = p.stance[k] if self.dynamic_stance else self.stance   # this sample's stance sole
         if cc.contacts == "reference":
