@@ -35,8 +35,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-# the stages of the control step as Episode.step / Episode.rollout name them (jax.named_scope,
-# jax.named_call): the optimised HLO's op_name metadata says which one each fusion comes from
+# the stages of the control step as Episode.step / Episode.rollout name them (jax.named_scope):
+# the optimised HLO's op_name metadata says which one each fusion comes from
 STAGES = ("reset", "position_velocity", "stabiliser", "computed_torque", "physics", "readout")
 
 

@@ -200,16 +200,17 @@ def _rne(m, d, cinert, qacc, pairs: bool = False):
     parent = np.asarray(m.body_parentid)
     dof_body = np.asarray(m.dof_bodyid)
     nbody = len(parent)
-    levels = _tree_levels(parent)
     g = jnp.zeros(3, d.cdof.dtype) if m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_GRAVITY \
         else -m.opt.gravity
     g6 = jnp.concatenate([jnp.zeros(3, g.dtype), g])
     if pairs:
+        tree = _ancestors(parent)
         # per body: Σ over its dofs of cdof_dot q̇ + cdof q̈; the world's entry is gravity
         own = jax.ops.segment_sum(d.cdof_dot * d.qvel[:, None] + d.cdof * qacc[:, None],
                                   jnp.asarray(dof_body), nbody)
-        cacc = _tree_sum(_ancestors(parent), own.at[0].set(g6), down=True)
+        cacc = _tree_sum(tree, own.at[0].set(g6), down=True)
     else:
+        levels = _tree_levels(parent)
         # per body: Σ over its dofs of cdof_dot q̇ and of cdof q̈ (grouped by the number of dofs)
         ndof = np.bincount(dof_body, minlength=nbody)
         vel = jnp.zeros((nbody, 6), d.cdof.dtype)
@@ -225,7 +226,7 @@ def _rne(m, d, cinert, qacc, pairs: bool = False):
     loc = jax.vmap(lambda i, a, v: _inert_mul(i, a) + _motion_cross_force(v, _inert_mul(i, v)))(
         cinert, cacc, d.cvel)
     if pairs:
-        cfrc = _tree_sum(_ancestors(parent), loc, down=False)
+        cfrc = _tree_sum(tree, loc, down=False)
     else:
         cfrc = loc
         for lo, hi in zip(levels[-2::-1], levels[:0:-1]):   # (parent level, child level), leaves up
@@ -288,14 +289,20 @@ def com_velocity(m, d, pairs: bool = False):
     return d.replace(cvel=cvel, cdof_dot=cdof_dot)
 
 
+def _link_inertias(m, d, xipos):
+    """MuJoCo's cinert (nbody, 10) of the links of ``m`` with CoMs at ``xipos``, in the frames
+    of ``d`` (one flat pass over the bodies, as mj_comPos forms them)."""
+    off = xipos - d.subtree_com[np.asarray(m.body_rootid)]
+    return jax.vmap(_inert_com)(m.body_inertia, d.ximat, off, m.body_mass)
+
+
 def velocity_stage_supported(m: mujoco.MjModel) -> bool:
     """Whether :func:`fwd_velocity` equals MJX's for this model: no tendons, and actuators and
     sensors that do not read an actuator's velocity (MJX's stage also sets its private
     actuator and tendon velocities, which only those read)."""
-    T = mujoco.mjtGain, mujoco.mjtBias, mujoco.mjtDyn
-    plain = (np.all(m.actuator_gaintype == int(T[0].mjGAIN_FIXED))
-             and np.all(m.actuator_biastype == int(T[1].mjBIAS_NONE))
-             and np.all(m.actuator_dyntype == int(T[2].mjDYN_NONE)))
+    plain = (np.all(m.actuator_gaintype == int(mujoco.mjtGain.mjGAIN_FIXED))
+             and np.all(m.actuator_biastype == int(mujoco.mjtBias.mjBIAS_NONE))
+             and np.all(m.actuator_dyntype == int(mujoco.mjtDyn.mjDYN_NONE)))
     return bool(m.ntendon == 0 and plain
                 and not np.any(m.sensor_type == int(mujoco.mjtSensor.mjSENS_ACTUATORVEL)))
 
@@ -308,8 +315,7 @@ def fwd_velocity(mx, d):
     (body, ancestor) pairs, where MJX traces each level of the tree on its own). ``d``: after the
     position stage."""
     d = mjx.passive(mx, com_velocity(mx, d, pairs=True))
-    off = d.xipos - d.subtree_com[np.asarray(mx.body_rootid)]
-    cinert = jax.vmap(_inert_com)(mx.body_inertia, d.ximat, off, mx.body_mass)
+    cinert = _link_inertias(mx, d, d.xipos)
     return d.replace(qfrc_bias=_rne(mx, d, cinert, jnp.zeros_like(d.qvel), pairs=True))
 
 
@@ -327,8 +333,7 @@ def estimated_rne(mx_hat, d, qacc):
     sweeps). Returns (Ĥ qacc + ĥ, d with that qacc and the estimated qfrc_bias).
     """
     xipos = d.xpos + jnp.einsum("bij,bj->bi", d.xmat, mx_hat.body_ipos)
-    off = xipos - d.subtree_com[np.asarray(mx_hat.body_rootid)]
-    cinert = jax.vmap(_inert_com)(mx_hat.body_inertia, d.ximat, off, mx_hat.body_mass)
+    cinert = _link_inertias(mx_hat, d, xipos)
     bias = _rne(mx_hat, d, cinert, qacc)
     return bias + mx_hat.dof_armature * qacc, d.replace(qacc=qacc, qfrc_bias=bias)
 

@@ -581,12 +581,13 @@ class Episode:
                     c_ref, cd_ref, s.dcm_int, 1 - sk, p.phase[k] == 0, com=com)
                 if cc.dcm.step_gain > 0:
                     diag = dict(diag, foot_off=foot_off)
-        ctc = jax.named_call(ctl.computed_torque, name="computed_torque")
-        p1 = ctc(sp, gains, mx, mx_hat, d, q0k, dq0k, p.ddq0[k], in_contact, form=cc.form,
-                 contact_eps=cc.contact_eps, double_support=p.phase[k] == 1,
-                 stance=sk if cc.contacts == "stance" and cc.closed_form else None,
-                 da=da, cop_box=self._cop_box, yaw=self._yaw,
-                 ds_F0=p.F0[k].reshape(2, 4) if self._ds_planned else None)
+        with jax.named_scope("computed_torque"):
+            p1 = ctl.computed_torque(
+                sp, gains, mx, mx_hat, d, q0k, dq0k, p.ddq0[k], in_contact, form=cc.form,
+                contact_eps=cc.contact_eps, double_support=p.phase[k] == 1,
+                stance=sk if cc.contacts == "stance" and cc.closed_form else None,
+                da=da, cop_box=self._cop_box, yaw=self._yaw,
+                ds_F0=p.F0[k].reshape(2, 4) if self._ds_planned else None)
         tau = p1.at[jnp.asarray(sp.comp_index)].add(u)
         tau = jnp.clip(tau, -p.torque_limit, p.torque_limit)
         on = (s.k >= p.push_window[0]) & (s.k < p.push_window[1])
