@@ -244,6 +244,10 @@ class ActorConfig:
     input_scale_x: float = f(50.0, lo=0.0, lo_open=True)   # 1/m: ±0.02 m maps onto the sets' ±1
     input_scale_y: float = f(50.0, lo=0.0, lo_open=True)
     torque_scale: float = f(1.0, lo=0.0, lo_open=True)     # N·m per unit consequent
+    # layout paper: the synergy matrix (one row per compensation joint, one column per synergy
+    # amplitude; 12 + 25 × columns parameters). Empty: the paper's 6 × 2 (fuzzy.DEFAULT_SYNERGY,
+    # the pitch joints' rigid-leg synergy of both legs and its stance-vs-swing difference)
+    synergy: tuple[tuple[float, ...], ...] = ()
     # multi-step windows (gait.window_steps > 1): on a step whose stance sole is not the first
     # step's, the ACTOR sees (Δx, −Δy) and its torques go to the mirrored joints (right_* ↔ left_*;
     # a roll or yaw torque with its sign changed),
@@ -558,9 +562,16 @@ def _cross_checks(cfg: Config) -> None:
         raise ConfigError("model.compensation_joints: expected at least one joint name")
     if len(set(comp)) != len(comp):
         raise ConfigError("model.compensation_joints: names must be distinct")
-    if cfg.actor.layout == "paper" and len(comp) != 6:
+    syn = cfg.actor.synergy
+    if syn:
+        if len(syn) != len(comp):
+            raise ConfigError(f"actor.synergy: expected one row per compensation joint "
+                              f"({len(comp)}), got {len(syn)}")
+        if len({len(r) for r in syn}) != 1 or not syn[0]:
+            raise ConfigError("actor.synergy: rows must have the same number (≥ 1) of columns")
+    elif cfg.actor.layout == "paper" and len(comp) != 6:
         raise ConfigError(f"model.compensation_joints: actor.layout paper maps its two synergies "
-                          f"onto exactly 6 joints, got {len(comp)}")
+                          f"onto exactly 6 joints, got {len(comp)} (or give actor.synergy)")
     learners = typing.get_args(typing.get_type_hints(TrainConfig)["learner"])
     for i, name in enumerate(cfg.compare.learners):
         if name not in learners:

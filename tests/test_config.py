@@ -101,6 +101,8 @@ def test_dotted_override_and_types():
     ({"sim": {"impl": "cuda"}}, "sim.impl"),
     ({"sim": {"jacobian": "banded"}}, "sim.jacobian"),
     ({"actor": {"time_basis": 1}}, "actor.time_basis"),
+    ({"actor": {"layout": "paper", "synergy": [[1.0, 0.0]] * 5}}, "actor.synergy"),
+    ({"actor": {"layout": "paper", "synergy": [[1.0, 0.0]] * 5 + [[1.0]]}}, "actor.synergy"),
 ])
 def test_errors_name_the_key(data, key):
     with pytest.raises(config.ConfigError) as e:
@@ -188,3 +190,28 @@ def test_compensation_joints_set_the_actor_outputs():
     _, theta0, _, apply = build_actor(cfg)
     assert theta0.shape == (270 + 10 * cfg.actor.time_basis,) and cfg.actor.time_basis > 0
     assert apply(theta0 + 0.1, jnp.asarray([0.01, -0.005])).shape == (10,)
+
+
+def test_paper_layout_with_its_own_synergy():
+    """actor.synergy: ten compensation joints and a 10 × 3 matrix give 12 + 25·3 parameters, and
+    the ten torques are the synergy matrix times three amplitudes: they lie in its column space
+    (least-squares residual at float32 rounding) and joints with equal rows get equal torques."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from enac_jax.run.trainer import build_actor
+    pitch = [f"{s}_{j}" for s in ("right", "left") for j in ("hip_pitch", "knee", "ankle_pitch")]
+    roll = [f"{s}_{j}" for s in ("right", "left") for j in ("hip_roll", "ankle_roll")]
+    a = 6 ** -0.5
+    S = np.array([[a, a, 0]] * 3 + [[a, -a, 0]] * 3 + [[0, 0, 0.5]] * 4)
+    cfg = config.from_dict({"actor": {"layout": "paper", "synergy": S.tolist()},
+                            "model": {"compensation_joints": pitch + roll}})
+    _, theta0, _, apply = build_actor(cfg)
+    assert theta0.shape == (87,)
+    th = theta0 + 0.3 * jax.random.normal(jax.random.PRNGKey(1), theta0.shape)
+    u = np.asarray(apply(th, jnp.asarray([0.012, -0.007])), np.float64)
+    amp, *_ = np.linalg.lstsq(S, u, rcond=None)
+    assert np.abs(S @ amp - u).max() < 1e-5 * max(np.abs(u).max(), 1.0)
+    assert np.abs(amp).min() > 1e-3                      # all three synergies in use
+    assert np.allclose(u[6:], u[6], atol=1e-6) and not np.allclose(u[:3], u[3:6], atol=1e-4)

@@ -125,20 +125,23 @@ def _build_actor(cfg: Config):
     a = cfg.actor
     key = jax.random.PRNGKey(cfg.train.seed)
     kw = dict(input_scale=(a.input_scale_x, a.input_scale_y), torque_scale=a.torque_scale)
+    synergy = a.synergy or fuzzy.DEFAULT_SYNERGY
     n_comp = len(cfg.model.compensation_joints)
     if a.kind == "fuzzy":
         if a.layout == "full":
             kw["n_out"] = n_comp
+        else:
+            kw.update(n_out=n_comp, synergy=synergy)
         module, params0 = fuzzy.actor_init(key, layout=a.layout, **kw)
         theta0, unravel = fuzzy.flatten_params(params0)
         return module, theta0, unravel, fuzzy.make_apply_fn(module, unravel)
     from ..learn.baselines.rbf import rbf_init
-    n_out = n_comp if a.layout == "full" else len(fuzzy.DEFAULT_SYNERGY[0])
+    n_out = n_comp if a.layout == "full" else len(synergy[0])
     module, params0 = rbf_init(key, n_out=n_out, **kw)
     theta0, unravel = fuzzy.flatten_params(params0)
     if a.layout == "full":
         return module, theta0, unravel, fuzzy.make_apply_fn(module, unravel)
-    synergy = jnp.asarray(fuzzy.DEFAULT_SYNERGY, theta0.dtype)        # (6, 2)
+    synergy = jnp.asarray(synergy, theta0.dtype)        # (n, synergies)
 
     def apply(theta, x):
         return module.apply(unravel(theta), x) @ synergy.T
