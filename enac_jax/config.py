@@ -79,10 +79,11 @@ class SimConfig:
     # over the tree's depth (enac_jax.biped.kinematics; the same numbers to float rounding, a
     # third of MJX's fusions there, so a shorter compile), or mjx, MJX's own mjx.kinematics
     kinematics: Literal["tree", "mjx"] = "tree"
-    # and its velocity stage: mjx, mjx.fwd_velocity, or tree, controller.fwd_velocity (each
-    # tree sum one sum over the (body, ancestor) pairs, where the model allows it; 9 % fewer
-    # fusions in the update, but its float rounding moves single learning seeds: RESULTS §5)
-    velocity: Literal["mjx", "tree"] = "mjx"
+    # and its velocity stage: tree, controller.fwd_velocity (each tree sum one sum over the
+    # (body, ancestor) pairs, where the model allows it: the update's HLO 44 % smaller on a
+    # GPU, its XLA compile 29 % shorter, the cold run to the learning target 44.5 → 37.7 s on
+    # one H200: RESULTS §5), or mjx, MJX's own mjx.fwd_velocity (each tree level traced apart)
+    velocity: Literal["mjx", "tree"] = "tree"
     # Joint-range constraints cost 36 extra solver rows; the reference stays inside the ranges,
     # so by default only the 32 sole-contact rows go to the solver (MJX speed).
     joint_limits: bool = False
