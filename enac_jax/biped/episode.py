@@ -45,6 +45,19 @@ from .gait import build_reference, single_support_left
 from .robot import robot_spec, load_model
 
 
+def _ix(a):
+    """An int32 index array on the default device, cast on the host: ``jax.device_put`` runs no
+    XLA program, where ``jnp.asarray`` compiles one small program per new shape."""
+    return jax.device_put(np.asarray(a, np.int32))
+
+
+def _f32(a):
+    """A float32 array on the default device, rounded on the host as XLA's convert rounds
+    (``jnp.asarray(x, float32)`` of a float64 array compiles one small XLA program per shape,
+    each a kernel compile on a cold GPU cache; ``jax.device_put`` compiles none)."""
+    return jax.device_put(np.asarray(a, np.float32))
+
+
 def _warp_model(m: mujoco.MjModel, device):
     """MJX's Warp backend of ``m`` (``mjx.put_model(m, impl="warp")``), or a ConfigError
     naming ``sim.impl`` when warp-lang is missing."""
@@ -242,13 +255,13 @@ class Episode:
         r = self.ref
         sp = self.spec
         legs = sp.leg_index.reshape(-1)
-        self.leg_q = jnp.asarray(sp.joint_qpos[legs])
-        self.leg_v = jnp.asarray(sp.joint_dof[legs])
+        self.leg_q = _ix(sp.joint_qpos[legs])
+        self.leg_v = _ix(sp.joint_dof[legs])
         comp = set(sp.comp_index.tolist())
         pos_joints = [i for i in legs if i not in comp]
-        self._pos_q = jnp.asarray(sp.joint_qpos[pos_joints])
-        self._comp_q = jnp.asarray(sp.joint_qpos[sp.comp_index])
-        self._comp_v = jnp.asarray(sp.joint_dof[sp.comp_index])
+        self._pos_q = _ix(sp.joint_qpos[pos_joints])
+        self._comp_q = _ix(sp.joint_qpos[sp.comp_index])
+        self._comp_v = _ix(sp.joint_dof[sp.comp_index])
         feet = set(sp.foot_bodies.tolist())
         foot_tree = set()
         for b in range(m.nbody):
@@ -258,7 +271,7 @@ class Episode:
                     foot_tree.add(b)
                     break
                 a = int(m.body_parentid[a])
-        self._check_bodies = jnp.asarray([b for b in range(1, m.nbody) if b not in foot_tree])
+        self._check_bodies = _ix([b for b in range(1, m.nbody) if b not in foot_tree])
         # the first step's stance sole; a one-step window keeps it static in step() (the program
         # then has no per-sample stance lookup), a multi-step window reads params.stance
         self.stance = 0 if r.info["stance"] == "right" else 1
@@ -278,12 +291,12 @@ class Episode:
                 off = np.asarray(self.spec.sole_offsets)
                 lo, hi = off.min(axis=0), off.max(axis=0)
                 mid, half = (lo + hi) / 2, (hi - lo) / 2 * lim
-                self._cop_box = (jnp.asarray(mid - half, jnp.float32),
-                                 jnp.asarray(mid + half, jnp.float32))
+                self._cop_box = (_f32(mid - half),
+                                 _f32(mid + half))
                 if cfg.controller.dcm.yaw_limit > 0:
                     geoms = np.asarray(self.spec.sole_geoms).reshape(-1)
-                    self._yaw = (jnp.asarray(mid, jnp.float32),
-                                 jnp.asarray((hi - lo) / 2, jnp.float32),
+                    self._yaw = (_f32(mid),
+                                 _f32((hi - lo) / 2),
                                  float(np.max(m.geom_friction[geoms, 0])),
                                  float(cfg.controller.dcm.yaw_limit))
         com_ref = np.asarray(r.com, np.float64)
@@ -297,7 +310,7 @@ class Episode:
         self._rb = dynamics.RigidBodyModel.from_mujoco(m)
         site = int(self.spec.sole_sites[self.stance])
         self._sole_body = int(m.site_bodyid[site])
-        self._sole_local = jnp.asarray(m.site_pos[site], jnp.float32)
+        self._sole_local = _f32(m.site_pos[site])
         # sim.kinematics: tree: the kinematics stage as one scan over the tree's depth
         self._tree = (kin.plan(m) if cfg.sim.kinematics == "tree" and kin.supported(m) else None)
         self._velocity = (ctl.fwd_velocity if cfg.sim.velocity == "tree"
@@ -310,23 +323,23 @@ class Episode:
                      if self.warp and cfg.sim.warp_kinematics == "jax" else None)
         f32 = jnp.float32
         rng = np.random.default_rng(cfg.init.seed)
-        fixed_dev = (jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.joint_dev, f32),
-                     jnp.asarray(rng.uniform(-1, 1, len(legs)) * cfg.init.vel_dev, f32))
+        fixed_dev = (_f32(rng.uniform(-1, 1, len(legs)) * cfg.init.joint_dev),
+                     _f32(rng.uniform(-1, 1, len(legs)) * cfg.init.vel_dev))
         me = cfg.model_error
         ss_left = r.ss_left if r.ss_left is not None else single_support_left(r.phase)
         self.params = EnvParams(
-            q0=jnp.asarray(r.q0, f32), dq0=jnp.asarray(r.dq0, f32), ddq0=jnp.asarray(r.ddq0, f32),
-            F0=jnp.asarray(r.F0.reshape(r.horizon, 8), f32), contact=jnp.asarray(r.contact, f32),
-            phase=jnp.asarray(r.phase, jnp.int32), stance=jnp.asarray(st_k, jnp.int32),
-            ss_left=jnp.asarray(ss_left, jnp.int32),
-            com_ref=jnp.asarray(com_ref, f32), com_vel_ref=jnp.asarray(com_vel_ref, f32),
-            sole_z0=jnp.asarray(float(r.feet[0, self.stance, 2]) - cfg.init.sole_penetration, f32),
-            kp=jnp.asarray(self.gains.kp, f32), kv=jnp.asarray(self.gains.kv, f32),
-            torque_limit=jnp.asarray(np.where(np.isfinite(sp.torque_limit), sp.torque_limit, 1e9)
-                                     * cfg.controller.torque_limit_scale, f32),
+            q0=_f32(r.q0), dq0=_f32(r.dq0), ddq0=_f32(r.ddq0),
+            F0=_f32(r.F0.reshape(r.horizon, 8)), contact=_f32(r.contact),
+            phase=_ix(r.phase), stance=_ix(st_k),
+            ss_left=_ix(ss_left),
+            com_ref=_f32(com_ref), com_vel_ref=_f32(com_vel_ref),
+            sole_z0=_f32(float(r.feet[0, self.stance, 2]) - cfg.init.sole_penetration),
+            kp=_f32(self.gains.kp), kv=_f32(self.gains.kv),
+            torque_limit=_f32(np.where(np.isfinite(sp.torque_limit), sp.torque_limit, 1e9)
+                             * cfg.controller.torque_limit_scale),
             **self._model_error_arrays(me),
-            init_dev=fixed_dev, init_random=jnp.asarray(cfg.init.mode == "random"),
-            init_scale=jnp.asarray([cfg.init.joint_dev, cfg.init.vel_dev], f32),
+            init_dev=fixed_dev, init_random=jax.device_put(np.asarray(cfg.init.mode == "random")),
+            init_scale=_f32([cfg.init.joint_dev, cfg.init.vel_dev]),
             **self._push_arrays(cfg.push))
 
     # ------------------------------------------------------------------ conditions
@@ -340,8 +353,8 @@ class Episode:
             dt = self.cfg.gait.control_dt
             k0 = int(round(pc.start / dt))
             window[:] = (k0, k0 + max(1, int(round(pc.duration / dt))))
-        return dict(push_force=jnp.asarray(xf, self._d0.xfrc_applied.dtype),
-                    push_window=jnp.asarray(window))
+        return dict(push_force=jax.device_put(xf.astype(self._d0.xfrc_applied.dtype)),
+                    push_window=_ix(window))
 
     def _model_error_arrays(self, me) -> dict:
         """``hat``, ``hat_random``, ``hat_scale`` of a model_error config: the estimated model
@@ -349,8 +362,8 @@ class Episode:
         its own from."""
         return dict(hat=ctl.estimated_inertia(self.mj_model, me.mass_rel, me.com_rel,
                                               me.inertia_rel, seed=me.seed if me.random else None),
-                    hat_random=jnp.asarray(me.per_rollout),
-                    hat_scale=jnp.asarray([me.mass_rel, me.com_rel, me.inertia_rel], jnp.float32))
+                    hat_random=jax.device_put(np.asarray(me.per_rollout)),
+                    hat_scale=_f32([me.mass_rel, me.com_rel, me.inertia_rel]))
 
     def condition(self, params: EnvParams | None = None, *, deviation=None, model_error=None,
                   push=None) -> EnvParams:
