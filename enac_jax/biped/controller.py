@@ -76,15 +76,13 @@ def perturbed_inertia(m: mujoco.MjModel, dm, dc, di, dtype=jnp.float32) -> Estim
     """The inertial parameters of ``m`` with relative errors dm, dc, di (nbody,) on the link
     masses, CoM offsets and inertias (numpy: computed in float64, then cast; or traced JAX
     arrays)."""
-    if not any(isinstance(v, jax.Array) for v in (dm, dc, di)):   # traced values are jax.Arrays too
-        # numpy errors: cast on the host and transfer (jnp.asarray would compile a convert)
-        put = lambda a: jax.device_put(np.asarray(a, dtype))
-        return EstimatedInertia(mass=put(m.body_mass * (1 + np.asarray(dm))),
-                                ipos=put(m.body_ipos * (1 + np.asarray(dc))[:, None]),
-                                inertia=put(m.body_inertia * (1 + np.asarray(di))[:, None]))
-    return EstimatedInertia(mass=jnp.asarray(m.body_mass * (1 + dm), dtype),
-                            ipos=jnp.asarray(m.body_ipos * (1 + dc)[:, None], dtype),
-                            inertia=jnp.asarray(m.body_inertia * (1 + di)[:, None], dtype))
+    if any(isinstance(v, jax.Array) for v in (dm, dc, di)):   # traced values are jax.Arrays too
+        cast = lambda a: jnp.asarray(a, dtype)
+    else:   # numpy: cast on the host and transfer (jnp.asarray would compile a convert)
+        cast = lambda a: jax.device_put(np.asarray(a, dtype))
+    return EstimatedInertia(mass=cast(m.body_mass * (1 + dm)),
+                            ipos=cast(m.body_ipos * (1 + dc)[:, None]),
+                            inertia=cast(m.body_inertia * (1 + di)[:, None]))
 
 
 # --------------------------------------------------------------------------- gains

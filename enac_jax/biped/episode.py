@@ -321,7 +321,6 @@ class Episode:
         # fill from the Warp state (the fields it does not read are dead code to XLA)
         self._dj0 = (mjx.make_data(self.mx, device=dev)
                      if self.warp and cfg.sim.warp_kinematics == "jax" else None)
-        f32 = jnp.float32
         rng = np.random.default_rng(cfg.init.seed)
         fixed_dev = (_f32(rng.uniform(-1, 1, len(legs)) * cfg.init.joint_dev),
                      _f32(rng.uniform(-1, 1, len(legs)) * cfg.init.vel_dev))
