@@ -375,6 +375,11 @@ class TrainConfig:
     # statistics; its RMS ZMP error is the metric probe_rms_mm (the deterministic error of θ before
     # the update, from the batch's initial deviation) without a second compiled program
     probe: bool = False
+    # False: the Trainer's programs compile with XLA's Triton GEMM fusions off (cuBLAS for the
+    # small batched matrix products instead). On a GPU this shortens the update's cold compile
+    # by about a third and makes each update a few % slower (RESULTS §5); elsewhere it changes
+    # nothing
+    xla_triton_gemm: bool = True
 
 
 @dataclass(frozen=True)

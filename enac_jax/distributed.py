@@ -337,7 +337,7 @@ def shard_sweep(tree, mesh: Mesh, axis: str = SEEDS):
     return jax.device_put(tree, sweep_sharding(mesh, axis))
 
 
-def sweep_map(fn: Callable, mesh: Mesh, axis: str = SEEDS):
+def sweep_map(fn: Callable, mesh: Mesh, axis: str = SEEDS, compiler_options: dict | None = None):
     """``jax.jit(jax.vmap(fn, spmd_axis_name=axis))`` over the leading axis of every argument.
 
     Inputs are placed with :func:`sweep_sharding` (on the call, like :func:`on_mesh`), outputs
@@ -355,5 +355,6 @@ def sweep_map(fn: Callable, mesh: Mesh, axis: str = SEEDS):
     One CPU device and GPUs are not affected; on fake devices keep one member per device.
     """
     s = sweep_sharding(mesh, axis)
-    jitted = jax.jit(jax.vmap(fn, spmd_axis_name=axis), out_shardings=s)
+    jitted = jax.jit(jax.vmap(fn, spmd_axis_name=axis), out_shardings=s,
+                     compiler_options=compiler_options)
     return on_mesh(jitted, mesh, sharding=s)

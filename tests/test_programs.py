@@ -106,3 +106,26 @@ def test_what_cannot_be_exported_runs_jitted(root, tmp_path, monkeypatch):
     assert not root.exists() or not any(root.iterdir())
     monkeypatch.setattr(programs, "folder", lambda: None)      # compilation cache off
     assert programs.update_program(jax.jit(_update), "u", ("key",), "m", ts, params, sh) is None
+
+
+def test_compiler_options_reach_the_exported_program(root):
+    """The XLA options of the Trainer's programs (``train.xla_triton_gemm``) are the options of
+    the exported program's compile too: an unknown one fails there, the config's own is one that
+    this jaxlib knows and gives the same results on this backend."""
+    from enac_jax.config import load
+    from enac_jax.run.trainer import compiler_options
+    sh = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    ts, params = _inputs()
+    assert compiler_options(load("quick")) is None
+    opts = compiler_options(load("quick", ["train.xla_triton_gemm=false"]))
+    assert opts == {"xla_gpu_enable_triton_gemm": False}
+    ref = jax.jit(_update)(ts, params)
+    run = programs.update_program(jax.jit(_update, compiler_options=opts), "u", ("key",),
+                                  "model", ts, params, sh, opts, _update)
+    assert run is not None
+    assert _same(run(ts, params), ref)
+    bad = {"xla_no_such_option": True}
+    run = programs.update_program(jax.jit(_update), "u", ("other key",), "model", ts, params,
+                                  sh, bad, _update)
+    with pytest.raises(Exception, match="xla_no_such_option"):
+        run(ts, params)

@@ -91,12 +91,15 @@ def digest(name: str, key, model: str, leaves) -> str:
     return h.hexdigest()[:32]
 
 
-def update_program(jitted, name: str, key, model: str, ts, params, sharding):
+def update_program(jitted, name: str, key, model: str, ts, params, sharding, options=None,
+                   fn=None):
     """``call(ts, params) -> (ts', metrics)`` through the exported form of ``jitted`` (an update
     ``(ts, params) -> (TrainState, dict of metrics)``), loaded from or written to :func:`folder`,
     its inputs placed with ``sharding`` (a fresh state and an update's output then hit one
     compiled program); None where there is no folder or the program cannot be exported (then
-    run ``jitted``)."""
+    run ``jitted``). ``options``: the XLA compiler options of ``jitted``, which the loaded
+    program compiles with too; ``jitted`` has them, so the export traces ``fn``, the same
+    function unjitted (JAX takes compiler options on the outermost jit only)."""
     root = folder()
     if root is None:
         return None
@@ -105,7 +108,8 @@ def update_program(jitted, name: str, key, model: str, ts, params, sharding):
     if d in _FAILED:
         return None
     if d not in _LOADED:
-        got = _load(root, d, ts) or _export(root, d, jitted, leaves, in_tree, ts)
+        got = (_load(root, d, ts, options)
+               or _export(root, d, fn or jitted, leaves, in_tree, ts, options))
         if got is None:
             _FAILED.add(d)
             return None
@@ -130,7 +134,7 @@ def _out_tree(ts, metric_keys):
     return jax.tree_util.tree_structure((ts, dict.fromkeys(metric_keys, 0)))
 
 
-def _load(root: Path, d: str, ts):
+def _load(root: Path, d: str, ts, options=None):
     from jax import export
     f, meta = root / f"{d}.stablehlo", root / f"{d}.json"
     try:
@@ -138,10 +142,10 @@ def _load(root: Path, d: str, ts):
         keys = json.loads(meta.read_text())["metrics"]
     except Exception:                 # none yet, or torn or foreign: export again and replace it
         return None
-    return jax.jit(exp.call), _out_tree(ts, keys)
+    return jax.jit(exp.call, compiler_options=options), _out_tree(ts, keys)
 
 
-def _export(root: Path, d: str, jitted, leaves, in_tree, ts):
+def _export(root: Path, d: str, jitted, leaves, in_tree, ts, options=None):
     from jax import export
     seen = {}
 
@@ -166,7 +170,7 @@ def _export(root: Path, d: str, jitted, leaves, in_tree, ts):
             os.replace(tmp, root / name)
     except OSError:
         pass                          # read-only cache: use the program, keep nothing
-    return jax.jit(exp.call), seen["tree"]
+    return jax.jit(exp.call, compiler_options=options), seen["tree"]
 
 
 __all__ = ["folder", "digest", "model_digest", "update_program"]

@@ -169,6 +169,13 @@ def program_key(cfg: Config) -> tuple:
     return base, tuple((d.process_index, d.id) for d in jax.devices())
 
 
+def compiler_options(cfg: Config) -> dict | None:
+    """XLA options of the Trainer's compiled programs (``jax.jit(..., compiler_options=)``):
+    ``train.xla_triton_gemm`` false turns off XLA's Triton GEMM fusions (a GPU option; the CPU
+    compiler ignores it)."""
+    return None if cfg.train.xla_triton_gemm else {"xla_gpu_enable_triton_gemm": False}
+
+
 class Trainer:
     def __init__(self, cfg: Config, episode: Episode | None = None):
         self.cfg = cfg
@@ -203,13 +210,16 @@ class Trainer:
                 self.update = self.update.with_params(self.ep.params)
         else:
             # the condition an argument of the compiled update, not a constant of it
-            program = distributed.on_mesh(jax.jit(self.make_update()), self.mesh)
+            opts = compiler_options(cfg)
+            fn = self.make_update()
+            program = distributed.on_mesh(jax.jit(fn, compiler_options=opts), self.mesh)
             self.update = _Bound(program, self.ep.params, key if one_device else None,
-                                 self.ep, distributed.replicated_sharding(self.mesh))
+                                 self.ep, distributed.replicated_sharding(self.mesh), opts, fn)
             # array arguments replicated over the mesh before the call: a fresh state (single-device
             # arrays) and the outputs of an update (on the mesh) then hit the same compiled program
             # the mode ('mean' or 'ctc') a traced flag: one compiled program for both
-            jev = distributed.on_mesh(jax.jit(self.make_evaluate(), static_argnames=("record", "n")),
+            jev = distributed.on_mesh(jax.jit(self.make_evaluate(), static_argnames=("record", "n"),
+                                              compiler_options=opts),
                                       self.mesh, static_argnames=("record", "n"))
 
             def ev(theta, key, mode="mean", record=False, n=1, params=None, hp=None):
@@ -463,9 +473,11 @@ class _Bound:
     one-device Trainer) the program runs through its exported form where the compilation cache
     is on (:mod:`enac_jax.run.programs`: a warm process skips the tracing)."""
 
-    def __init__(self, program, params, key=None, episode=None, sharding=None):
+    def __init__(self, program, params, key=None, episode=None, sharding=None, options=None,
+                 fn=None):
         self.program, self.params, self.key = program, params, key
         self.episode, self.sharding = episode, sharding     # the episode: its MuJoCo model
+        self.options, self.fn = options, fn     # XLA compiler options; the program unjitted
         self._run = None
 
     def with_params(self, params) -> "_Bound":
@@ -487,7 +499,8 @@ class _Bound:
                 from . import programs
                 run = programs.update_program(self.program.jitted, "update", self.key,
                                               programs.model_digest(self.episode.mj_model), ts,
-                                              self.params, self.sharding)
+                                              self.params, self.sharding, self.options,
+                                              self.fn)
             self._run = run if run is not None else self.program
         return self._run
 

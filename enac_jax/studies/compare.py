@@ -143,7 +143,9 @@ def vmapped_seeds(tr, seeds, mesh=None, hypers=None):
     states = [tr.init_state().replace(key=jax.random.PRNGKey(s), hp=h) for s, h in zip(seeds, hypers)]
     ts = distributed.shard_sweep(jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states), mesh)
     # the Trainer's own update and evaluation, their rollouts over the sweep mesh's batch axis
-    update = distributed.sweep_map(tr.make_update(mesh), mesh)
+    from ..run.trainer import compiler_options
+    opts = compiler_options(tr.cfg)
+    update = distributed.sweep_map(tr.make_update(mesh), mesh, compiler_options=opts)
     ev_fn = tr.make_evaluate(mesh)
     params = tr.ep.params.nominal()
     k0 = jax.random.PRNGKey(0)
@@ -151,7 +153,7 @@ def vmapped_seeds(tr, seeds, mesh=None, hypers=None):
     def ev(theta, hp):
         st, fell, _ = ev_fn(theta, k0, mode="mean", record=False, n=1, params=params, hp=hp)
         return st, fell
-    evaluate = distributed.sweep_map(ev, mesh)
+    evaluate = distributed.sweep_map(ev, mesh, compiler_options=opts)
     update.mesh = evaluate.mesh = mesh
     return update, evaluate, ts
 

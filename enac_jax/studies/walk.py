@@ -152,7 +152,8 @@ def make_program(tr, mode: str, record: bool = False):
                        actor_in=traj["actor_in"],
                        sole_pts=traj["sole_pts"], qpos=traj["qpos"])
         return out
-    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0)))
+    from ..run.trainer import compiler_options
+    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0)), compiler_options=compiler_options(tr.cfg))
 
 
 def compile_program(f, args, progress: bool, desc: str):
