@@ -15,7 +15,8 @@ XLA_FLAGS are left as the user set them. ``--xla_gpu_autotune_level=0`` shortens
 compile, but measured like for like on one H200 (RESULTS §4) it makes the MJX step ~20 % slower
 (full step 2.72 → 2.25 M env-steps/s at batch 16384) and saves only ~4 s of the update's cold
 compile (44.5 → 40.8 s to the learning target), so it is not set here. Set it yourself for
-short, cold runs.
+short, cold runs. XLA's Triton GEMM fusions are a per-program option of the config instead
+(``train.xla_triton_gemm``, off in ``configs/gpu.yaml``: 8 s of a 26 s cold compile, RESULTS §5).
 
 The library itself (``import enac_jax``) changes no global setting; only the CLI calls this.
 """
