@@ -171,6 +171,14 @@ def window(ep, steps: int):
 
 
 # --------------------------------------------------------------------------- the timed functions
+def _jit(ep, fn):
+    """``jax.jit`` with the XLA options of the config's Trainer programs
+    (``train.xla_triton_gemm``), so that the bare and full steps compile as training does."""
+    import jax
+    from enac_jax.run.trainer import compiler_options
+    return jax.jit(fn, compiler_options=compiler_options(ep.cfg))
+
+
 def make_bare(ep, steps: int, s0=None):
     """jit(d -> d): scan over ``steps`` of vmap(mjx.step × substeps), zero ctrl. With
     ``sim.impl: warp``, jit((qpos, qvel) -> qpos) instead: vmap over the batch of a scan from
@@ -192,12 +200,12 @@ def make_bare(ep, steps: int, s0=None):
             d, _ = jax.lax.scan(lambda c, _: (one(c), None), d0.replace(qpos=q, qvel=v), None,
                                 length=steps)
             return d.qpos
-        return jax.jit(jax.vmap(world))
+        return _jit(ep, jax.vmap(world))
 
     def run(d):
         d, _ = jax.lax.scan(lambda c, _: (jax.vmap(one)(c), None), d, None, length=steps)
         return d
-    return jax.jit(run)
+    return _jit(ep, run)
 
 
 def bare_inputs(ep, s0, B: int):
@@ -223,7 +231,7 @@ def make_rollout(ep, tr, steps: int, mode: str):
                                          tr.apply, theta, tr.sigma_fn, sample_with_score,
                                          mode=mode, gamma=gamma)[:4]
         return jax.vmap(fn)(keys, *dev)
-    return jax.jit(run)
+    return _jit(ep, run)
 
 
 def rollout_inputs(ep, tr, B: int, seed: int = 1):
@@ -290,7 +298,7 @@ def make_dyn_ours(ep, steps: int):
             return feed(q, v, H, h), None
         c, _ = jax.lax.scan(body, (q, v), None, length=steps)
         return c
-    return jax.jit(run)
+    return _jit(ep, run)
 
 
 def make_dyn_mjx_fwd(ep, steps: int):
@@ -313,7 +321,7 @@ def make_dyn_mjx_fwd(ep, steps: int):
             return (d, q, v), None
         c, _ = jax.lax.scan(body, (d, q, v), None, length=steps)
         return c
-    return jax.jit(run)
+    return _jit(ep, run)
 
 
 def make_dyn_mjx_smooth(ep, steps: int):
@@ -340,7 +348,7 @@ def make_dyn_mjx_smooth(ep, steps: int):
             return feed(q, v, H, h), None
         c, _ = jax.lax.scan(body, (q, v), None, length=steps)
         return c
-    return jax.jit(run)
+    return _jit(ep, run)
 
 
 def dyn_inputs(ep, s0, B: int, seed: int = 0):

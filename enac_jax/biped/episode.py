@@ -738,8 +738,27 @@ class Episode:
 
         init = (s0, psi0, jnp.zeros((), jnp.float32), zero_stats(jnp.float32),
                 jnp.ones((), jnp.float32), jnp.zeros(n_comp, jnp.float32))
+        # the step counter stays unbatched: the reference tables are read at one index for all
+        init = _batched_like(init, k_run)
+        init = (init[0].replace(k=s0.k),) + init[1:]
         (s, psi, R, st, _, _), traj = jax.lax.scan(body, init, keys)
         return psi, R, st, s.fell, traj
+
+
+def _batched_like(tree, key):
+    """``tree`` with a zero (``False`` for booleans) that depends on ``key`` added to every leaf:
+    under ``vmap`` over the keys each leaf is then batched already when the scan starts. JAX's
+    scan batching rule batches the body for the carry's batching it is given, and again when
+    the body's outputs are batched where its inputs were not (the accumulators, the last
+    action, the solver's iteration count, the contact indices): one pass over the whole step
+    instead of two, ~25 % of the update's trace. The values are the same."""
+    zero = jax.random.key_data(key).ravel()[0] * 0
+
+    def add(x):
+        if x.dtype == jnp.bool_:
+            return x | (zero > 0)
+        return x + zero.astype(x.dtype)
+    return jax.tree_util.tree_map(add, tree)
 
 
 def summarize(stats: EpisodeStats, fell, horizon: int) -> dict:

@@ -163,7 +163,11 @@ def kinematics(p: TreePlan, mx, d):
         return (pos_all, quat_all, anc_all, ax_all), None
 
     xs = dict(body=p.body, parent=p.parent, jnt=p.jnt, jtype=p.jtype, qadr=p.qadr)
-    (pos_all, quat_all, anc_all, ax_all), _ = lax.scan(level, (pos0, quat0, anc0, ax0), xs)
+    # the carry depends on qpos from the start (+ 0): under vmap it is batched when the scan
+    # starts, so JAX's scan batching rule batches the body once, not twice
+    z = 0 * qpos_x[0]
+    init = (pos0 + z, quat0 + z, anc0 + z, ax0 + z)
+    (pos_all, quat_all, anc_all, ax_all), _ = lax.scan(level, init, xs)
     xpos, xquat = pos_all[:nb], quat_all[:nb]
     xipos = xpos + _rot(mx.body_ipos.astype(dt), xquat)
     ximat = _mat(_qmul(xquat, mx.body_iquat.astype(dt)))
