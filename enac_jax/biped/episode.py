@@ -738,9 +738,11 @@ class Episode:
 
         init = (s0, psi0, jnp.zeros((), jnp.float32), zero_stats(jnp.float32),
                 jnp.ones((), jnp.float32), jnp.zeros(n_comp, jnp.float32))
-        # the step counter stays unbatched: the reference tables are read at one index for all
+        # the step counter stays unbatched: the reference tables are read at one index for all;
+        # MuJoCo Warp's Data is left as it is (its fields are sized for all worlds at once: no
+        # leaf-wise arithmetic, MJX says)
         init = _batched_like(init, k_run)
-        init = (init[0].replace(k=s0.k),) + init[1:]
+        init = (init[0].replace(k=s0.k, **({"d": s0.d} if self.warp else {})),) + init[1:]
         (s, psi, R, st, _, _), traj = jax.lax.scan(body, init, keys)
         return psi, R, st, s.fell, traj
 
