@@ -159,7 +159,9 @@ def main(argv=None) -> int:
     # one SAM episode at batch 1, as the sequential loop runs it (compiled once here, outside
     # the measured time-to-target)
     if not a.no_sequential:
-        single = jax.jit(lambda th, k, p: tr.rollouts(th, k, 1, params=p))
+        from enac_jax.run.trainer import compiler_options
+        single = jax.jit(lambda th, k, p: tr.rollouts(th, k, 1, params=p),
+                         compiler_options=compiler_options(tr.cfg))
         one = lambda: jax.block_until_ready(single(ts.theta, k0, nominal))
         one()
         times = []

@@ -129,3 +129,17 @@ def test_compiler_options_reach_the_exported_program(root):
                                   sh, bad, _update)
     with pytest.raises(Exception, match="xla_no_such_option"):
         run(ts, params)
+    # a later process loads the program from its file: compiled with the options too
+    programs._LOADED.clear()
+    n_files = len(list(root.iterdir()))
+    run = programs.update_program(jax.jit(_update), "u", ("other key",), "model", ts, params,
+                                  sh, bad, _update)
+    assert len(list(root.iterdir())) == n_files          # loaded, not exported again
+    with pytest.raises(Exception, match="xla_no_such_option"):
+        run(ts, params)
+    # the options are part of the program's name, and need the unjitted update
+    leaves = jax.tree_util.tree_leaves((ts, params))
+    assert programs.digest("u", ("k",), "m", leaves) != programs.digest("u", ("k",), "m", leaves,
+                                                                          opts)
+    with pytest.raises(ValueError, match="fn"):
+        programs.update_program(jax.jit(_update), "u", ("k",), "m", ts, params, sh, opts)

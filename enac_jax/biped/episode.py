@@ -24,6 +24,7 @@ follows the reference's per-sample ``stance``), as data plus pure functions.
 """
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable
 
 import jax
@@ -736,13 +737,17 @@ class Episode:
             rec = out if record else None
             return (s, psi, R, st, disc * gamma, u), rec
 
-        init = (s0, psi0, jnp.zeros((), jnp.float32), zero_stats(jnp.float32),
-                jnp.ones((), jnp.float32), jnp.zeros(n_comp, jnp.float32))
-        # the step counter stays unbatched: the reference tables are read at one index for all;
-        # MuJoCo Warp's Data is left as it is (its fields are sized for all worlds at once: no
-        # leaf-wise arithmetic, MJX says)
-        init = _batched_like(init, k_run)
-        init = (init[0].replace(k=s0.k, **({"d": s0.d} if self.warp else {})),) + init[1:]
+        # the accumulators, the last action and the state batched from the start (see
+        # _batched_like), except the step counter (the reference tables are then read at one
+        # index for all) and MuJoCo Warp's Data (its fields are sized for all worlds at once: no
+        # leaf-wise arithmetic, MJX says); the discount is the same for all
+        keep = ("k", "d") if self.warp else ("k",)
+        s0 = s0.replace(**_batched_like({f.name: getattr(s0, f.name) for f in
+                                         dataclasses.fields(s0) if f.name not in keep}, k_run))
+        psi0_, R0, st0, u0 = _batched_like(
+            (psi0, jnp.zeros((), jnp.float32), zero_stats(jnp.float32),
+             jnp.zeros(n_comp, jnp.float32)), k_run)
+        init = (s0, psi0_, R0, st0, jnp.ones((), jnp.float32), u0)
         (s, psi, R, st, _, _), traj = jax.lax.scan(body, init, keys)
         return psi, R, st, s.fell, traj
 

@@ -163,9 +163,10 @@ def kinematics(p: TreePlan, mx, d):
         return (pos_all, quat_all, anc_all, ax_all), None
 
     xs = dict(body=p.body, parent=p.parent, jnt=p.jnt, jtype=p.jtype, qadr=p.qadr)
-    # the carry depends on qpos from the start (+ 0): under vmap it is batched when the scan
-    # starts, so JAX's scan batching rule batches the body once, not twice
-    z = 0 * qpos_x[0]
+    # the carry depends on qpos from the start (+ a zero that is 0 for any qpos, NaN included):
+    # under vmap it is batched when the scan starts, so JAX's scan batching rule batches the
+    # body once, not twice
+    z = jnp.where(qpos_x[0] == qpos_x[0], 0, 0).astype(dt)
     init = (pos0 + z, quat0 + z, anc0 + z, ax0 + z)
     (pos_all, quat_all, anc_all, ax_all), _ = lax.scan(level, init, xs)
     xpos, xquat = pos_all[:nb], quat_all[:nb]

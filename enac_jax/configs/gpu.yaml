@@ -11,5 +11,5 @@ train:
   updates: 30
   checkpoint_every: 10
   # cuBLAS for the small batched matrix products instead of Triton's GEMM fusions: the update's
-  # cold XLA compile 26.0 → 17.8 s, each update 0.78 → 0.80 s (H200, RESULTS §5)
+  # cold XLA compile 26.0 → 17.8 s, each update 0.78 → 0.81 s, +3.5 % (H200, RESULTS §5)
   xla_triton_gemm: false

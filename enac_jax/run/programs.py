@@ -13,8 +13,8 @@ suite) and the Trainer runs on one device of one process; anything that cannot b
 The file name is a digest of everything the traced program depends on: the config's
 program_key (the config less what only the loop reads), the compiled MuJoCo model, the source of
 this package, the versions of jax, jaxlib, mujoco and mujoco-mjx, the platform and device kind,
-the JAX settings that change tracing (x64, default matmul precision), and the shapes and dtypes
-of the inputs. A file is written once (to a temporary name, then renamed); a file that does not
+the JAX settings that change tracing (x64, default matmul precision), the XLA compiler options,
+and the shapes and dtypes of the inputs. A file is written once (to a temporary name, then renamed); a file that does not
 load is replaced.
 """
 from __future__ import annotations
@@ -76,13 +76,15 @@ def model_digest(mj_model) -> str:
     return hashlib.sha256(buf.tobytes()).hexdigest()
 
 
-def digest(name: str, key, model: str, leaves) -> str:
-    """The file name of a program: see the module docstring."""
+def digest(name: str, key, model: str, leaves, options=None) -> str:
+    """The file name of a program: see the module docstring (``options``: the XLA compiler
+    options it is compiled with)."""
     dev = jax.devices()[0]
     h = hashlib.sha256()
     for part in (name, repr(key), model, _source_digest(), _versions(), dev.platform,
                  getattr(dev, "device_kind", ""), str(jax.config.jax_enable_x64),
-                 str(jax.config.jax_default_matmul_precision)):
+                 str(jax.config.jax_default_matmul_precision),
+                 repr(sorted((options or {}).items()))):
         h.update(part.encode())
         h.update(b"\0")
     for x in leaves:
@@ -100,11 +102,14 @@ def update_program(jitted, name: str, key, model: str, ts, params, sharding, opt
     run ``jitted``). ``options``: the XLA compiler options of ``jitted``, which the loaded
     program compiles with too; ``jitted`` has them, so the export traces ``fn``, the same
     function unjitted (JAX takes compiler options on the outermost jit only)."""
+    if options and fn is None:
+        raise ValueError("update_program: options need fn, the update unjitted (JAX takes "
+                         "compiler options on the outermost jit only, so the export traces fn)")
     root = folder()
     if root is None:
         return None
     leaves, in_tree = jax.tree_util.tree_flatten((ts, params))
-    d = digest(name, key, model, leaves)
+    d = digest(name, key, model, leaves, options)
     if d in _FAILED:
         return None
     if d not in _LOADED:

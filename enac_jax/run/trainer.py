@@ -172,7 +172,9 @@ def program_key(cfg: Config) -> tuple:
 def compiler_options(cfg: Config) -> dict | None:
     """XLA options of the Trainer's compiled programs (``jax.jit(..., compiler_options=)``):
     ``train.xla_triton_gemm`` false turns off XLA's Triton GEMM fusions (a GPU option; the CPU
-    compiler ignores it)."""
+    compiler ignores it). JAX takes compiler options on the outermost jit only: with them, the
+    Trainer's update and evaluation are called as they are, not inside another ``jax.jit``,
+    ``jax.vmap`` or ``jax.grad`` (build those from ``make_update`` / ``make_evaluate``)."""
     return None if cfg.train.xla_triton_gemm else {"xla_gpu_enable_triton_gemm": False}
 
 
