@@ -62,7 +62,7 @@ ENV_NUM_PROCESSES = "JAX_NUM_PROCESSES"
 ENV_PROCESS_ID = "JAX_PROCESS_ID"
 
 __all__ = ["BATCH", "SEEDS", "distributed_params", "maybe_initialize", "is_main_process",
-           "make_mesh", "batch_sharding", "replicated_sharding", "shard_batch", "replicate",
+           "batched_like", "make_mesh", "batch_sharding", "replicated_sharding", "shard_batch", "replicate",
            "constrain_batch", "constrain_replicated", "check_batch", "padded_size", "batch_map",
            "on_mesh", "n_devices", "model_device", "sweep_axis_size", "make_sweep_mesh",
            "sweep_sharding", "shard_sweep", "sweep_map"]
@@ -335,6 +335,23 @@ def sweep_sharding(mesh: Mesh, axis: str = SEEDS) -> NamedSharding:
 def shard_sweep(tree, mesh: Mesh, axis: str = SEEDS):
     """``jax.device_put`` of every leaf (leading axis S) with the sweep sharding (outside jit)."""
     return jax.device_put(tree, sweep_sharding(mesh, axis))
+
+
+def batched_like(tree, ref):
+    """``tree`` with a zero (``False`` for booleans) that depends on ``ref`` added to every leaf,
+    the same values (the zero is 0 for any ``ref``, NaN included). Under ``jax.vmap`` each leaf
+    is then batched like ``ref``: a ``lax.scan`` started from such a carry is batched once by
+    JAX's scan rule, which otherwise batches the body a second time when outputs come back
+    batched where the carry was not (in the update: the accumulators, the last action, MJX's
+    solver count and contact indices, the kinematics' frames; ~25 % of its trace)."""
+    r = jnp.ravel(ref)[0]
+    zero = jnp.where(r == r, 0, 0)
+
+    def add(x):
+        if x.dtype == jnp.bool_:
+            return x | zero.astype(bool)
+        return x + zero.astype(x.dtype)
+    return jax.tree_util.tree_map(add, tree)
 
 
 def sweep_map(fn: Callable, mesh: Mesh, axis: str = SEEDS, compiler_options: dict | None = None):

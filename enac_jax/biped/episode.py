@@ -737,35 +737,21 @@ class Episode:
             rec = out if record else None
             return (s, psi, R, st, disc * gamma, u), rec
 
-        # the accumulators, the last action and the state batched from the start (see
-        # _batched_like), except the step counter (the reference tables are then read at one
-        # index for all) and MuJoCo Warp's Data (its fields are sized for all worlds at once: no
-        # leaf-wise arithmetic, MJX says); the discount is the same for all
+        # the accumulators, the last action and the state batched from the start
+        # (distributed.batched_like), except the step counter (the reference tables are then
+        # read at one index for all) and MuJoCo Warp's Data (its fields are sized for all worlds
+        # at once: no leaf-wise arithmetic, MJX says); the discount is the same for all
         keep = ("k", "d") if self.warp else ("k",)
-        s0 = s0.replace(**_batched_like({f.name: getattr(s0, f.name) for f in
-                                         dataclasses.fields(s0) if f.name not in keep}, k_run))
-        psi0_, R0, st0, u0 = _batched_like(
+        ref = jax.random.key_data(k_run)
+        s0 = s0.replace(**distributed.batched_like(
+            {f.name: getattr(s0, f.name) for f in dataclasses.fields(s0) if f.name not in keep},
+            ref))
+        psi0_, R0, st0, u0 = distributed.batched_like(
             (psi0, jnp.zeros((), jnp.float32), zero_stats(jnp.float32),
-             jnp.zeros(n_comp, jnp.float32)), k_run)
+             jnp.zeros(n_comp, jnp.float32)), ref)
         init = (s0, psi0_, R0, st0, jnp.ones((), jnp.float32), u0)
         (s, psi, R, st, _, _), traj = jax.lax.scan(body, init, keys)
         return psi, R, st, s.fell, traj
-
-
-def _batched_like(tree, key):
-    """``tree`` with a zero (``False`` for booleans) that depends on ``key`` added to every leaf:
-    under ``vmap`` over the keys each leaf is then batched already when the scan starts. JAX's
-    scan batching rule batches the body for the carry's batching it is given, and again when
-    the body's outputs are batched where its inputs were not (the accumulators, the last
-    action, the solver's iteration count, the contact indices): one pass over the whole step
-    instead of two, ~25 % of the update's trace. The values are the same."""
-    zero = jax.random.key_data(key).ravel()[0] * 0
-
-    def add(x):
-        if x.dtype == jnp.bool_:
-            return x | (zero > 0)
-        return x + zero.astype(x.dtype)
-    return jax.tree_util.tree_map(add, tree)
 
 
 def summarize(stats: EpisodeStats, fell, horizon: int) -> dict:

@@ -30,6 +30,8 @@ from flax import struct
 from jax import lax
 from mujoco import mjx
 
+from ..distributed import batched_like
+
 _FREE, _HINGE = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_HINGE)
 
 
@@ -163,11 +165,8 @@ def kinematics(p: TreePlan, mx, d):
         return (pos_all, quat_all, anc_all, ax_all), None
 
     xs = dict(body=p.body, parent=p.parent, jnt=p.jnt, jtype=p.jtype, qadr=p.qadr)
-    # the carry depends on qpos from the start (+ a zero that is 0 for any qpos, NaN included):
-    # under vmap it is batched when the scan starts, so JAX's scan batching rule batches the
-    # body once, not twice
-    z = jnp.where(qpos_x[0] == qpos_x[0], 0, 0).astype(dt)
-    init = (pos0 + z, quat0 + z, anc0 + z, ax0 + z)
+    # the carry batched like qpos from the start: the scan's body is batched once under vmap
+    init = batched_like((pos0, quat0, anc0, ax0), qpos)
     (pos_all, quat_all, anc_all, ax_all), _ = lax.scan(level, init, xs)
     xpos, xquat = pos_all[:nb], quat_all[:nb]
     xipos = xpos + _rot(mx.body_ipos.astype(dt), xquat)
