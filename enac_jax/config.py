@@ -75,6 +75,10 @@ class SimConfig:
     # before each step: MuJoCo Warp's kernels (two more FFI calls per step) or MJX's JAX
     # implementation inside the XLA program, from the Warp state's qpos and qvel
     warp_kinematics: Literal["warp", "jax"] = "warp"
+    # warp only: who captures MuJoCo Warp's kernels in a CUDA graph (warp.JaxCallableGraphMode):
+    # auto, MJX's choice (warp on a GPU, jax on the CPU); warp, Warp replays its own graph per
+    # call; jax, XLA's command buffer takes the call in as a subgraph; none, no graph
+    warp_graph: Literal["auto", "warp", "jax", "none"] = "auto"
     # MJX's JAX implementation's kinematics stage (body frames from qpos): tree, one lax.scan
     # over the tree's depth (enac_jax.biped.kinematics; the same numbers to float rounding, a
     # third of MJX's fusions there, so a shorter compile), or mjx, MJX's own mjx.kinematics

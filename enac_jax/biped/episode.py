@@ -59,15 +59,19 @@ def _f32(a):
     return jax.device_put(np.asarray(a, np.float32))
 
 
-def _warp_model(m: mujoco.MjModel, device):
-    """MJX's Warp backend of ``m`` (``mjx.put_model(m, impl="warp")``), or a ConfigError
-    naming ``sim.impl`` when warp-lang is missing."""
+def _warp_model(m: mujoco.MjModel, device, graph: str = "auto"):
+    """MJX's Warp backend of ``m`` (``mjx.put_model(m, impl="warp")``; ``graph``: ``sim.warp_graph``),
+    or a ConfigError naming ``sim.impl`` when warp-lang is missing."""
     try:
         import warp
         # Warp prints its start-up banner and a line per kernel module on stdout, which carries
         # the commands' JSON results; its cache directory is runtime.configure's
         warp.config.log_level = warp.LOG_WARNING
-        mx = mjx.put_model(m, device=device, impl="warp")
+        if graph == "warp" and (device or jax.devices()[0]).platform != "gpu":
+            raise ConfigError("sim.warp_graph: warp (Warp's own CUDA graphs) needs a GPU; "
+                              "auto, jax or none run on the CPU")
+        mode = None if graph == "auto" else warp.JaxCallableGraphMode[graph.upper()]
+        mx = mjx.put_model(m, device=device, impl="warp", graph_mode=mode)
     except (RuntimeError, ImportError) as e:
         raise ConfigError(f"sim.impl: warp needs the warp-lang package "
                           f"(pip install 'mujoco-mjx[warp]'): {e}") from None
@@ -248,7 +252,7 @@ class Episode:
         # the Jacobians; self.mx_sim steps the physics (the same model, or MJX's Warp backend)
         self.mx = mjx.put_model(m, device=dev)
         self.warp = cfg.sim.impl == "warp"
-        self.mx_sim = _warp_model(m, dev) if self.warp else self.mx
+        self.mx_sim = _warp_model(m, dev, cfg.sim.warp_graph) if self.warp else self.mx
         self.spec = spec
         self.ref = reference if reference is not None else build_reference(m, spec, cfg.gait)
         self.gains = ctl.make_gains(self.spec, cfg.controller.gains)
