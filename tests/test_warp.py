@@ -36,10 +36,11 @@ import json, sys
 import jax, numpy as np
 from enac_jax import config
 from enac_jax.run.trainer import Trainer
-tr = Trainer(config.load("quick", ["sim.impl=warp", "sim.warp_worlds=64"]))
+tr = Trainer(config.load("quick", ["sim.impl=warp", "sim.warp_worlds=64", "sim.warp_graph=none"]))
 st, fell, traj = tr.evaluate(tr.theta0, jax.random.PRNGKey(0), mode="ctc", record=True, n=1)
 np.savez(sys.argv[1], fell=np.asarray(fell), **{k: np.asarray(traj[k])[0] for k in %r})
-print(json.dumps(dict(warp=bool(tr.ep.warp), own_sim_model=tr.ep.mx_sim is not tr.ep.mx)))
+print(json.dumps(dict(warp=bool(tr.ep.warp), own_sim_model=tr.ep.mx_sim is not tr.ep.mx,
+                      graph=int(tr.ep.mx_sim.opt._impl.graph_mode))))
 """ % (KEYS,)
 
 
@@ -81,7 +82,9 @@ def test_warp_episode_equals_jax_episode(quick_trainer):
     p, out = _CHILD["p"], _CHILD["out"]
     stdout, stderr = p.communicate(timeout=900)
     assert p.returncode == 0, stderr[-3000:]
-    assert json.loads(stdout.strip().splitlines()[-1]) == {"warp": True, "own_sim_model": True}
+    # sim.warp_graph reaches the Warp model (none: warp.JaxCallableGraphMode.NONE, 0)
+    assert json.loads(stdout.strip().splitlines()[-1]) == {"warp": True, "own_sim_model": True,
+                                                           "graph": 0}
     with np.load(out) as z:
         fell_w, b = z["fell"], {k: z[k] for k in KEYS}
     # the JAX side: the quick config's own σ = 0 / CTC program (shared with the other modules)
@@ -99,3 +102,8 @@ def test_warp_episode_equals_jax_episode(quick_trainer):
     with pytest.raises(ConfigError, match="sim.warp_worlds"):
         Trainer(config.load("quick", ["sim.impl=warp", "sim.warp_worlds=32",
                                       "enac.batch_size=64"]))
+    # Warp's own CUDA graphs need a GPU: refused on the CPU, naming the field
+    if jax.default_backend() == "cpu":
+        with pytest.raises(ConfigError, match="sim.warp_graph"):
+            Trainer(config.load("quick", ["sim.impl=warp", "sim.warp_worlds=64",
+                                          "sim.warp_graph=warp"]))
