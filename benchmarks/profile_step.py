@@ -11,7 +11,11 @@ control steps with ``jax.profiler.trace(create_perfetto_trace=True)`` and reads 
 * kernels launched per control step, their mean duration, and the device-busy fraction
   (union of kernel intervals over the wall time of the call): a step made of many short
   kernels with idle gaps between them is launch/latency-bound, not bandwidth- or FLOP-bound;
-* the kernels that take the most device time, by name (XLA fusion names).
+* the kernels that take the most device time, by name (XLA fusion names);
+* device time per stage of the control step (``by_stage``: the stage each kernel's HLO
+  instruction was traced in, as ``benchmarks/compile_time.py`` names them; ``warp``: MuJoCo
+  Warp's own kernels, launched from its FFI calls; ``library``: cuBLAS and other kernels that
+  no instruction of the program names).
 
 The trace folder stays in ``DIR/<variant>/`` (open ``perfetto_trace.json.gz`` in ui.perfetto.dev);
 the summary is ``DIR/profile.json`` and a table on stdout. On the CPU the trace holds host
@@ -62,7 +66,42 @@ def _union(intervals):
     return total
 
 
-def summarize_trace(trace_dir: Path, steps: int, top: int = 12) -> dict:
+def _sanitize(name: str) -> str:
+    """An HLO instruction's name as XLA names its GPU kernel (``.`` and ``-`` become ``_``)."""
+    return name.replace(".", "_").replace("-", "_")
+
+
+def kernel_stages(hlo_text: str) -> dict:
+    """Kernel name -> stage of the control step, for every instruction of the optimised HLO
+    that carries ``op_name`` metadata (the first of :data:`compile_time.STAGES` in it, else
+    ``other``)."""
+    import re
+
+    from compile_time import STAGES, _unwrap
+    out = {}
+    for line in hlo_text.splitlines():
+        m = re.match(r"\s*(?:ROOT )?%?([\w.\-]+) = ", line)
+        if not m:
+            continue
+        on = re.search(r'op_name="([^"]*)"', line)
+        parts = [_unwrap(x) for x in on.group(1).split("/")] if on else []
+        out[_sanitize(m.group(1))] = next((x for x in parts if x in STAGES), "other")
+    return out
+
+
+def _stage_of(e: dict, stages: dict) -> str:
+    args = e.get("args") or {}
+    for key in ("hlo_op", "long_name", "name"):
+        v = args.get(key)
+        if isinstance(v, str) and _sanitize(v.split(" ")[0].lstrip("%")) in stages:
+            return stages[_sanitize(v.split(" ")[0].lstrip("%"))]
+    n = _sanitize(e["name"])
+    if n in stages:
+        return stages[n]
+    return "warp" if "cuda_kernel" in e["name"] else "library"
+
+
+def summarize_trace(trace_dir: Path, steps: int, top: int = 12, stages: dict | None = None) -> dict:
     """Kernel statistics of a perfetto trace: device X-events on stream threads."""
     files = glob.glob(str(trace_dir / "**" / "perfetto_trace.json.gz"), recursive=True)
     if not files:
@@ -91,15 +130,23 @@ def summarize_trace(trace_dir: Path, steps: int, top: int = 12) -> dict:
     t1 = max(e["ts"] + e["dur"] for e in kern)
     busy = _union([(e["ts"], e["ts"] + e["dur"]) for e in kern])
     by = collections.defaultdict(lambda: [0, 0.0])
+    stage_of = {}
     for e in kern:
         by[e["name"]][0] += 1
         by[e["name"]][1] += e["dur"]
+        stage_of.setdefault(e["name"], _stage_of(e, stages or {}))
     tot = sum(v[1] for v in by.values())
     tops = sorted(by.items(), key=lambda kv: -kv[1][1])[:top]
-    return dict(kernels=len(kern), kernels_per_step=len(kern) / steps,
+    st = collections.defaultdict(float)
+    for n, (_, us) in by.items():
+        st[stage_of[n]] += us
+    by_stage = {k: dict(us_per_step=round(v / steps, 2), share=round(v / tot, 4))
+                for k, v in sorted(st.items(), key=lambda kv: -kv[1])}
+    return dict(by_stage=by_stage, kernels=len(kern), kernels_per_step=len(kern) / steps,
                 mean_kernel_us=tot / len(kern), span_us=t1 - t0, busy_us=busy,
                 busy_fraction=busy / (t1 - t0), device_threads=dict(threads),
-                top=[dict(name=n[:120], calls=c, us=round(us, 1), share=round(us / tot, 4))
+                top=[dict(name=n[:120], stage=stage_of[n], calls=c, us=round(us, 1),
+                          share=round(us / tot, 4))
                      for n, (c, us) in tops])
 
 
@@ -136,15 +183,19 @@ def main(argv=None) -> int:
         tdir = out / v
         with jax.profiler.trace(str(tdir), create_perfetto_trace=True):
             jax.block_until_ready(c(*args))
+        hlo = c.as_text()
+        (tdir / "optimised_hlo.txt").write_text(hlo)
         r = dict(wall_s=wall, env_steps_per_s=a.batch * a.steps / wall,
-                 **summarize_trace(tdir, a.steps, a.top))
+                 **summarize_trace(tdir, a.steps, a.top, kernel_stages(hlo)))
         res["variants"][v] = r
         (out / "profile.json").write_text(json.dumps(res, indent=1))
         print(f"{v}: {a.batch * a.steps / wall / 1e6:.3f} M env-steps/s; kernels/step "
               f"{r.get('kernels_per_step') or 0:.0f}, mean {r.get('mean_kernel_us') or 0:.1f} µs, "
               f"device busy {100 * (r.get('busy_fraction') or 0):.0f} %", flush=True)
+        for k, x in (r.get("by_stage") or {}).items():
+            print(f"   stage {k:20s} {x['us_per_step']:9.1f} µs/step  {100 * x['share']:5.1f} %")
         for k in r.get("top", [])[:a.top]:
-            print(f"   {k['share'] * 100:5.1f} %  {k['calls']:6d} × {k['us'] / k['calls']:7.1f} µs  {k['name'][:90]}")
+            print(f"   {k['share'] * 100:5.1f} %  {k['calls']:6d} × {k['us'] / k['calls']:7.1f} µs  {k['stage']:17s} {k['name'][:80]}")
     return 0
 
 

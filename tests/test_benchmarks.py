@@ -195,3 +195,18 @@ def test_profile_trace_summary(tmp_path):
     assert [t["name"] for t in r["top"]] == ["fusion_a", "fusion_b", "fusion_c"]
     assert r["top"][0]["calls"] == 2 and sum(t["share"] for t in r["top"]) == pytest.approx(1.0)
     assert ps.summarize_trace(tmp_path / "none", steps=1)["kernels"] is None
+    # per stage: a fusion's stage from its HLO metadata (kernel names: "." and "-" as "_"),
+    # MuJoCo Warp's kernels by their name, the rest as library kernels
+    hlo = """
+  %fusion.a = f32[4]{0} fusion(f32[4]{0} %p), kind=kLoop, metadata={op_name="jit(run)/vmap()/while/body/closed_call/vmap(computed_torque)/mul"}
+  ROOT %fusion-b = f32[4]{0} fusion(f32[4]{0} %p), kind=kLoop, metadata={op_name="jit(run)/while/body/readout/add"}
+"""
+    st = ps.kernel_stages(hlo)
+    assert st == {"fusion_a": "computed_torque", "fusion_b": "readout"}
+    ev[-1]["name"] = "kinematics_body_1f2e_cuda_kernel_forward"
+    with gzip.open(d / "perfetto_trace.json.gz", "wt") as fh:
+        json.dump(dict(traceEvents=ev), fh)
+    r = ps.summarize_trace(tmp_path, steps=2, stages=st)
+    assert r["by_stage"] == {"computed_torque": dict(us_per_step=15.0, share=0.6),
+                             "readout": dict(us_per_step=5.0, share=0.2),
+                             "warp": dict(us_per_step=5.0, share=0.2)}
