@@ -130,23 +130,23 @@ def summarize_trace(trace_dir: Path, steps: int, top: int = 12, stages: dict | N
     t1 = max(e["ts"] + e["dur"] for e in kern)
     busy = _union([(e["ts"], e["ts"] + e["dur"]) for e in kern])
     by = collections.defaultdict(lambda: [0, 0.0])
-    stage_of = {}
+    st = collections.defaultdict(float)                   # device time per stage
+    name_st = collections.defaultdict(collections.Counter)    # per kernel name, per stage
     for e in kern:
         by[e["name"]][0] += 1
         by[e["name"]][1] += e["dur"]
-        stage_of.setdefault(e["name"], _stage_of(e, stages or {}))
+        k = _stage_of(e, stages or {})
+        st[k] += e["dur"]
+        name_st[e["name"]][k] += e["dur"]
     tot = sum(v[1] for v in by.values())
     tops = sorted(by.items(), key=lambda kv: -kv[1][1])[:top]
-    st = collections.defaultdict(float)
-    for n, (_, us) in by.items():
-        st[stage_of[n]] += us
     by_stage = {k: dict(us_per_step=round(v / steps, 2), share=round(v / tot, 4))
                 for k, v in sorted(st.items(), key=lambda kv: -kv[1])}
     return dict(by_stage=by_stage, kernels=len(kern), kernels_per_step=len(kern) / steps,
                 mean_kernel_us=tot / len(kern), span_us=t1 - t0, busy_us=busy,
                 busy_fraction=busy / (t1 - t0), device_threads=dict(threads),
-                top=[dict(name=n[:120], stage=stage_of[n], calls=c, us=round(us, 1),
-                          share=round(us / tot, 4))
+                top=[dict(name=n[:120], stage="+".join(k for k, _ in name_st[n].most_common()),
+                          calls=c, us=round(us, 1), share=round(us / tot, 4))
                      for n, (c, us) in tops])
 
 

@@ -210,3 +210,13 @@ def test_profile_trace_summary(tmp_path):
     assert r["by_stage"] == {"computed_torque": dict(us_per_step=15.0, share=0.6),
                              "readout": dict(us_per_step=5.0, share=0.2),
                              "warp": dict(us_per_step=5.0, share=0.2)}
+    # a kernel launched from two stages counts in each (the event's HLO op, where it has one)
+    ev[-1]["args"] = dict(hlo_op="fusion-b")
+    ev.append(dict(ph="X", pid=2, tid=7, ts=95, dur=5, name=ev[-1]["name"],
+                   args=dict(hlo_op="fusion.a")))
+    with gzip.open(d / "perfetto_trace.json.gz", "wt") as fh:
+        json.dump(dict(traceEvents=ev), fh)
+    r = ps.summarize_trace(tmp_path, steps=1, stages=st)
+    assert r["by_stage"]["computed_torque"]["us_per_step"] == 35.0
+    assert r["by_stage"]["readout"]["us_per_step"] == 20.0 and "warp" not in r["by_stage"]
+    assert {t["name"]: t["stage"] for t in r["top"]}[ev[-1]["name"]] == "readout+computed_torque"

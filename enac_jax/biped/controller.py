@@ -147,38 +147,30 @@ def _inert_com(inert, ximat, off, mass):
                             off * mass, mass[None]])
 
 
-def _tree_levels(parent):
-    """The bodies by depth in the tree (world first), each level in body order."""
-    depth = np.zeros(len(parent), int)
-    for b in range(1, len(parent)):
-        depth[b] = depth[parent[b]] + 1
-    return [np.nonzero(depth == k)[0] for k in range(depth.max() + 1)]
-
-
-def _ancestors(parent) -> tuple[np.ndarray, np.ndarray]:
-    """The pairs (b, a) of the tree with a = b or a above it, the world included (two int
-    arrays). A sum down the tree (each body its parent's value plus its own) is, for every b,
-    the sum of the values of its pairs' a, and a sum up the tree (each body its own plus its
-    children's) the same with the roles swapped (:func:`_tree_sum`): one gather and one
-    scatter-add for all levels, where a sweep traces each level on its own."""
+def _ancestry(parent) -> np.ndarray:
+    """The tree's (body, ancestor) matrix A (nbody, nbody): A[b, a] = 1 where a is b or a body
+    above it, the world included. A sum down the tree (each body its parent's value plus its
+    own) is A x, a sum up the tree (each body its own plus its children's) Aᵀ x
+    (:func:`_tree_sum`)."""
     parent = np.asarray(parent)
-    pairs = []
+    A = np.zeros((len(parent), len(parent)), np.float32)
     for b in range(len(parent)):
         a = b
         while a > 0:
-            pairs.append((b, a))
+            A[b, a] = 1.0
             a = parent[a]
-        pairs.append((b, 0))
-    return tuple(np.asarray(x, np.int32) for x in zip(*sorted(set(pairs))))
+        A[b, 0] = 1.0
+    return A
 
 
-def _tree_sum(pairs, x, down: bool):
+def _tree_sum(A, x, down: bool):
     """Per body, the sum of ``x`` (nbody, k) over the bodies above it and itself (``down``:
     the root's value reaches every body) or below it and itself (up: the leaves' values reach
-    the root)."""
-    b, a = pairs
-    src, dst = (a, b) if down else (b, a)
-    return jax.ops.segment_sum(x[jnp.asarray(src)], jnp.asarray(dst), x.shape[0])
+    the root): one masked sum over the constant :func:`_ancestry` matrix, a single fused
+    reduction on a GPU where a sweep traces each level of the tree on its own (a gather and a
+    scatter per level) and a gather over the (body, ancestor) pairs writes them all out."""
+    A = jnp.asarray(A if down else A.T, x.dtype)
+    return jnp.sum(A[:, :, None] * x[None, :, :], axis=1)
 
 
 def _inert_mul(i, v):
@@ -194,48 +186,26 @@ def _motion_cross_force(v, f):
                             jnp.cross(v[:3], f[3:])))
 
 
-def _rne(m, d, cinert, qacc, pairs: bool = False):
+def _rne(m, d, cinert, qacc):
     """Recursive Newton-Euler with link inertias ``cinert`` (nbody, 10): M qacc + c (nv,)
     (MuJoCo's mj_rne with flg_acc, without the armature), from the public kinematics of ``d``
     (cdof, cdof_dot, cvel, qvel: frames at each tree's subtree CoM). The two tree sweeps, the
-    link accelerations down from the root and the link forces up from the leaves, go level by
-    level, or (``pairs``) each as one sum over the tree's (body, ancestor) pairs
-    (:func:`_tree_sum`: a smaller program, ~9 % slower per step on the CPU)."""
+    link accelerations down from the root and the link forces up from the leaves, are each one
+    :func:`_tree_sum`."""
     parent = np.asarray(m.body_parentid)
     dof_body = np.asarray(m.dof_bodyid)
     nbody = len(parent)
     g = jnp.zeros(3, d.cdof.dtype) if m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_GRAVITY \
         else -m.opt.gravity
     g6 = jnp.concatenate([jnp.zeros(3, g.dtype), g])
-    if pairs:
-        tree = _ancestors(parent)
-        # per body: Σ over its dofs of cdof_dot q̇ + cdof q̈; the world's entry is gravity
-        own = jax.ops.segment_sum(d.cdof_dot * d.qvel[:, None] + d.cdof * qacc[:, None],
-                                  jnp.asarray(dof_body), nbody)
-        cacc = _tree_sum(tree, own.at[0].set(g6), down=True)
-    else:
-        levels = _tree_levels(parent)
-        # per body: Σ over its dofs of cdof_dot q̇ and of cdof q̈ (grouped by the number of dofs)
-        ndof = np.bincount(dof_body, minlength=nbody)
-        vel = jnp.zeros((nbody, 6), d.cdof.dtype)
-        acc = jnp.zeros((nbody, 6), d.cdof.dtype)
-        for k in sorted(set(ndof[ndof > 0].tolist())):
-            bodies = np.nonzero(ndof == k)[0]
-            dofs = np.stack([np.nonzero(dof_body == b)[0] for b in bodies])        # (n, k)
-            vel = vel.at[bodies].set(jnp.sum(d.cdof_dot[dofs] * d.qvel[dofs][..., None], axis=1))
-            acc = acc.at[bodies].set(jnp.sum(d.cdof[dofs] * qacc[dofs][..., None], axis=1))
-        cacc = jnp.zeros((nbody, 6), d.cdof.dtype).at[0].set(g6)
-        for ids in levels[1:]:
-            cacc = cacc.at[ids].set(cacc[parent[ids]] + vel[ids] + acc[ids])
+    tree = _ancestry(parent)
+    # per body: Σ over its dofs of cdof_dot q̇ + cdof q̈; the world's entry is gravity
+    own = jax.ops.segment_sum(d.cdof_dot * d.qvel[:, None] + d.cdof * qacc[:, None],
+                              jnp.asarray(dof_body), nbody)
+    cacc = _tree_sum(tree, own.at[0].set(g6), down=True)
     loc = jax.vmap(lambda i, a, v: _inert_mul(i, a) + _motion_cross_force(v, _inert_mul(i, v)))(
         cinert, cacc, d.cvel)
-    if pairs:
-        cfrc = _tree_sum(tree, loc, down=False)
-    else:
-        cfrc = loc
-        for lo, hi in zip(levels[-2::-1], levels[:0:-1]):   # (parent level, child level), leaves up
-            pos = np.searchsorted(lo, parent[hi])
-            cfrc = cfrc.at[lo].set(loc[lo] + jax.ops.segment_sum(cfrc[hi], pos, len(lo)))
+    cfrc = _tree_sum(tree, loc, down=False)
     return jax.vmap(jnp.dot)(d.cdof, cfrc[dof_body])
 
 
@@ -266,10 +236,10 @@ def _velocity_plan(m):
     return idx, free_lin
 
 
-def com_velocity(m, d, pairs: bool = False):
+def com_velocity(m, d):
     """``d`` with ``cvel`` and ``cdof_dot`` (MuJoCo's mj_comVel, MJX's ``com_vel``) from its
-    public ``cdof`` and ``qvel``: the link velocities summed down the tree (level by level, or
-    with ``pairs`` one sum over the tree's (body, ancestor) pairs), and
+    public ``cdof`` and ``qvel``: the link velocities summed down the tree (one
+    :func:`_tree_sum`), and
     each dof's cdof_dot the cross product of the velocity before its joint group with its cdof
     (zero for a free joint's translation). Pure JAX on public fields, for an implementation
     whose position stages leave these to the caller (MJX's Warp backend exposes ``kinematics``
@@ -280,12 +250,7 @@ def com_velocity(m, d, pairs: bool = False):
     nbody = len(parent)
     v = d.cdof * d.qvel[:, None]                                     # (nv, 6)
     body_v = jax.ops.segment_sum(v, jnp.asarray(dof_body), nbody)
-    if pairs:                                                        # the world's row is zero
-        cvel = _tree_sum(_ancestors(parent), body_v, down=True)
-    else:
-        cvel = jnp.zeros((nbody, 6), v.dtype)
-        for ids in _tree_levels(parent)[1:]:
-            cvel = cvel.at[ids].set(cvel[parent[ids]] + body_v[ids])
+    cvel = _tree_sum(_ancestry(parent), body_v, down=True)          # the world's row is zero
     vpad = jnp.concatenate([v, jnp.zeros((1, 6), v.dtype)])
     pre = cvel[parent[dof_body]] + jnp.sum(vpad[idx], axis=1)
     cdof_dot = jax.vmap(_motion_cross)(pre, d.cdof)
@@ -315,12 +280,11 @@ def fwd_velocity(mx, d):
     """MJX's velocity stage (``mjx.fwd_velocity``, JAX implementation) on public fields, for a
     model of :func:`velocity_stage_supported`: :func:`com_velocity`, ``mjx.passive``, and the
     bias forces ``qfrc_bias`` (mj_rne without acceleration: gravity, Coriolis and centrifugal)
-    from one Newton-Euler pass of ``mx`` (:func:`_rne`, each tree sum one sum over the tree's
-    (body, ancestor) pairs, where MJX traces each level of the tree on its own). ``d``: after the
-    position stage."""
-    d = mjx.passive(mx, com_velocity(mx, d, pairs=True))
+    from one Newton-Euler pass of ``mx`` (:func:`_rne`, each tree sum one :func:`_tree_sum`,
+    where MJX traces each level of the tree on its own). ``d``: after the position stage."""
+    d = mjx.passive(mx, com_velocity(mx, d))
     cinert = _link_inertias(mx, d, d.xipos)
-    return d.replace(qfrc_bias=_rne(mx, d, cinert, jnp.zeros_like(d.qvel), pairs=True))
+    return d.replace(qfrc_bias=_rne(mx, d, cinert, jnp.zeros_like(d.qvel)))
 
 
 def estimated_rne(mx_hat, d, qacc):
