@@ -77,7 +77,9 @@ class SimConfig:
     warp_kinematics: Literal["warp", "jax"] = "warp"
     # warp only: who captures MuJoCo Warp's kernels in a CUDA graph (warp.JaxCallableGraphMode):
     # auto, MJX's choice (warp on a GPU, jax on the CPU); warp, Warp replays its own graph per
-    # call; jax, XLA's command buffer takes the call in as a subgraph; none, no graph
+    # call; jax, XLA's command buffer takes the call in as a subgraph (on an H100 with CUDA
+    # driver 580 the full step's first call fails: CUDA_ERROR_NOT_SUPPORTED adding the child
+    # graph, RESULTS §4); none, no graph
     warp_graph: Literal["auto", "warp", "jax", "none"] = "auto"
     # MJX's JAX implementation's kinematics stage (body frames from qpos): tree, one lax.scan
     # over the tree's depth (enac_jax.biped.kinematics; the same numbers to float rounding, a
