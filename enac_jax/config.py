@@ -71,10 +71,13 @@ class SimConfig:
     # warp only: the most episodes one program steps at once (vmap batch per device); the
     # contact buffer is sized for that many
     warp_worlds: int = f(16384, lo=1, hi=1 << 22)
-    # warp only: who computes the position stages the controller reads (kinematics, com_pos)
-    # before each step: MuJoCo Warp's kernels (two more FFI calls per step) or MJX's JAX
-    # implementation inside the XLA program, from the Warp state's qpos and qvel
-    warp_kinematics: Literal["warp", "jax"] = "warp"
+    # warp only: who computes the position and velocity stages the controller reads before
+    # each step: step1, the physics' own (MuJoCo Warp's step in its two phases, step1 before the
+    # controller and step2 after it, as mj_step1 / mj_step2: each stage once per step); warp,
+    # MuJoCo Warp's kinematics and com_pos (two more FFI calls per step, then mjx.step computes
+    # them again) and the velocity stage in JAX; jax, MJX's JAX implementation inside the XLA
+    # program from the Warp state's qpos and qvel
+    warp_kinematics: Literal["step1", "warp", "jax"] = "step1"
     # warp only: who captures MuJoCo Warp's kernels in a CUDA graph (warp.JaxCallableGraphMode):
     # auto, MJX's choice (warp on a GPU, jax on the CPU); warp, Warp replays its own graph per
     # call; jax, XLA's command buffer takes the call in as a subgraph (on an H100 with CUDA

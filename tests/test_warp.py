@@ -3,8 +3,9 @@
 Warp runs its kernels on the CPU too (LLVM), so the same check runs here and in CI: one CTC
 step of the quick config from the same state, stepped by each implementation, must give the
 same trajectory, sole forces and ZMP error to float32 accuracy over the 333 control steps (the
-controller reads the same public fields from both; Warp's velocity stage is
-``controller.com_velocity``).
+controller reads the same public fields from both), with Warp stepped in MuJoCo Warp's two
+phases around the controller (``sim.warp_kinematics: step1``) and by ``mjx.step`` after the
+controller's own position stages (``warp``; its velocity stage ``controller.com_velocity``).
 
 The Warp episode runs in a child process with XLA's CPU backend at -O1, started as soon as the
 suite is collected (tests/conftest.py: it runs beside the other modules): under the suite's -O0
@@ -36,11 +37,16 @@ import json, sys
 import jax, numpy as np
 from enac_jax import config
 from enac_jax.run.trainer import Trainer
-tr = Trainer(config.load("quick", ["sim.impl=warp", "sim.warp_worlds=64", "sim.warp_graph=none"]))
-st, fell, traj = tr.evaluate(tr.theta0, jax.random.PRNGKey(0), mode="ctc", record=True, n=1)
-np.savez(sys.argv[1], fell=np.asarray(fell), **{k: np.asarray(traj[k])[0] for k in %r})
-print(json.dumps(dict(warp=bool(tr.ep.warp), own_sim_model=tr.ep.mx_sim is not tr.ep.mx,
-                      graph=int(tr.ep.mx_sim.opt._impl.graph_mode))))
+out, info = {}, {}
+for wk in ("step1", "warp"):
+    tr = Trainer(config.load("quick", ["sim.impl=warp", "sim.warp_worlds=64", "sim.warp_graph=none",
+                                       "sim.warp_kinematics=" + wk]))
+    st, fell, traj = tr.evaluate(tr.theta0, jax.random.PRNGKey(0), mode="ctc", record=True, n=1)
+    out.update({wk + "_fell": np.asarray(fell)}, **{wk + "_" + k: np.asarray(traj[k])[0] for k in %r})
+    info[wk] = dict(warp=bool(tr.ep.warp), own_sim_model=tr.ep.mx_sim is not tr.ep.mx,
+                    graph=int(tr.ep.mx_sim.opt._impl.graph_mode), split=bool(tr.ep._split))
+np.savez(sys.argv[1], **out)
+print(json.dumps(info))
 """ % (KEYS,)
 
 
@@ -82,18 +88,30 @@ def test_warp_episode_equals_jax_episode(quick_trainer):
     p, out = _CHILD["p"], _CHILD["out"]
     stdout, stderr = p.communicate(timeout=900)
     assert p.returncode == 0, stderr[-3000:]
-    # sim.warp_graph reaches the Warp model (none: warp.JaxCallableGraphMode.NONE, 0)
-    assert json.loads(stdout.strip().splitlines()[-1]) == {"warp": True, "own_sim_model": True,
-                                                           "graph": 0}
+    # sim.warp_graph reaches the Warp model (none: warp.JaxCallableGraphMode.NONE, 0);
+    # sim.warp_kinematics: step1 steps in MuJoCo Warp's two phases, warp by mjx.step
+    info = json.loads(stdout.strip().splitlines()[-1])
+    for wk, split in (("step1", True), ("warp", False)):
+        assert info[wk] == {"warp": True, "own_sim_model": True, "graph": 0, "split": split}
     with np.load(out) as z:
-        fell_w, b = z["fell"], {k: z[k] for k in KEYS}
+        runs = {wk: (z[wk + "_fell"], {k: z[wk + "_" + k] for k in KEYS})
+                for wk in ("step1", "warp")}
     # the JAX side: the quick config's own σ = 0 / CTC program (shared with the other modules)
     fell_j, a = _ctc_traj(quick_trainer)
     W = quick_trainer.ep.spec.mass * 9.81
-    assert not fell_j.any() and not fell_w.any()
-    np.testing.assert_allclose(b["qpos"], a["qpos"], rtol=0, atol=2e-5)
-    np.testing.assert_allclose(b["F"], a["F"], rtol=0, atol=1e-3 * W)
-    np.testing.assert_allclose(b["dzmp"], a["dzmp"], rtol=0, atol=1e-4)      # m
+    assert not fell_j.any()
+    for fell_w, b in runs.values():
+        assert not fell_w.any()
+        np.testing.assert_allclose(b["qpos"], a["qpos"], rtol=0, atol=2e-5)
+        np.testing.assert_allclose(b["F"], a["F"], rtol=0, atol=1e-3 * W)
+        np.testing.assert_allclose(b["dzmp"], a["dzmp"], rtol=0, atol=1e-4)      # m
+    # step1 + controller + step2 is mjx.step with the controller before it: one trajectory to
+    # float32 rounding (the velocity stage Warp's own in one, controller.com_velocity's in the
+    # other)
+    b1, b2 = runs["step1"][1], runs["warp"][1]
+    np.testing.assert_allclose(b1["qpos"], b2["qpos"], rtol=0, atol=5e-6)
+    np.testing.assert_allclose(b1["F"], b2["F"], rtol=0, atol=1e-4 * W)
+    np.testing.assert_allclose(b1["dzmp"], b2["dzmp"], rtol=0, atol=2e-5)
     # the sole forces are not trivially equal: they carry the weight and move over the step
     total = a["F"].sum(axis=(1, 2))
     assert abs(np.median(total) / W - 1) < 0.1 and np.ptp(a["F"][:, 0, 0]) > 0.1 * W

@@ -39,6 +39,7 @@ from . import kinematics as kin
 from .. import distributed
 from .. import dynamics
 from . import stabiliser as stab
+from . import warp_split
 from . import zmp
 from ..config import Config, ConfigError, resolve_path
 from ..learn.policy import time_basis
@@ -253,6 +254,13 @@ class Episode:
         self.mx = mjx.put_model(m, device=dev)
         self.warp = cfg.sim.impl == "warp"
         self.mx_sim = _warp_model(m, dev, cfg.sim.warp_graph) if self.warp else self.mx
+        # sim.warp_kinematics: step1: the physics' position and velocity stages serve the
+        # controller (MuJoCo Warp's step1 before it, step2 after it)
+        self._split = self.warp and cfg.sim.warp_kinematics == "step1"
+        if self._split and not warp_split.available():
+            raise ConfigError("sim.warp_kinematics: step1 needs MJX's Warp step binding "
+                              "(mujoco.mjx.warp.forward._step_shim); this mujoco-mjx has none: "
+                              "use warp")
         self.spec = spec
         self.ref = reference if reference is not None else build_reference(m, spec, cfg.gait)
         self.gains = ctl.make_gains(self.spec, cfg.controller.gains)
@@ -543,6 +551,8 @@ class Episode:
                 dj = (mjx.kinematics(mx, dj) if self._tree is None
                       else kin.kinematics(self._tree, mx, dj))
                 d = ctl.com_velocity(mx, mjx.com_pos(mx, dj))
+            elif self._split:   # the physics' own stages: MuJoCo Warp's step1
+                d = warp_split.step1(self.mx_sim, s.d)
             elif self.warp:   # Warp exposes the position stages; the velocity stage is ours
                 d = ctl.com_velocity(mx, mjx.com_pos(self.mx_sim, mjx.kinematics(self.mx_sim, s.d)))
             else:
@@ -611,7 +621,11 @@ class Episode:
         d = (s.d if self._dj0 is not None else d).replace(
             ctrl=tau, xfrc_applied=jnp.where(on, p.push_force, 0.0))
         with jax.named_scope("physics"):
-            if self.warp:   # whole steps (the position stages again, then the rest, sensors too)
+            if self._split:   # the rest of the step (actuation to integration), then whole steps
+                d = warp_split.step2(self.mx_sim, d)
+                for _ in range(self.cfg.sim.substeps - 1):
+                    d = mjx.step(self.mx_sim, d)
+            elif self.warp:   # whole steps (the position stages again, then the rest, sensors too)
                 for _ in range(self.cfg.sim.substeps):
                     d = mjx.step(self.mx_sim, d)
             else:
