@@ -111,3 +111,26 @@ def test_fwd_velocity_equals_mjx_fwd_velocity(model):
             np.testing.assert_allclose(y, x, atol=1e-5 * scale, err_msg=name)
         else:
             np.testing.assert_array_equal(y, x, err_msg=name)
+
+
+def test_tree_sums_both_forms_equal_a_loop(model):
+    """The tree sums of the Newton-Euler pass and the velocity stage, in both forms (the masked
+    sum over the ancestry matrix that GPUs run and the level sweep that the CPU runs), against a
+    float64 loop over each body's ancestors / descendants on MEXONE's tree."""
+    parent = np.asarray(model.body_parentid)
+    n = len(parent)
+    x = np.random.default_rng(5).normal(size=(n, 6))
+
+    def above(b):                  # b and every body above it, the world included
+        out = [b]
+        while out[-1] != 0:
+            out.append(parent[out[-1]])
+        return out
+    down = np.stack([x[above(b)].sum(axis=0) for b in range(n)])
+    up = np.stack([x[[c for c in range(n) if a in above(c)]].sum(axis=0) for a in range(n)])
+    assert np.ptp([len(above(b)) for b in range(n)]) >= 5       # a deep tree, not a star
+    with jax.enable_x64(True):
+        for form in (ctl._tree_sum_masked, ctl._tree_sum_levels, ctl._tree_sum):
+            for flag, ref in ((True, down), (False, up)):
+                got = jax.jit(lambda v: form(parent, v, flag))(jnp.asarray(x))
+                np.testing.assert_allclose(np.asarray(got), ref, rtol=0, atol=1e-12)

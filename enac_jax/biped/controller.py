@@ -147,11 +147,18 @@ def _inert_com(inert, ximat, off, mass):
                             off * mass, mass[None]])
 
 
+def _tree_levels(parent):
+    """The bodies by depth in the tree (world first), each level in body order."""
+    depth = np.zeros(len(parent), int)
+    for b in range(1, len(parent)):
+        depth[b] = depth[parent[b]] + 1
+    return [np.nonzero(depth == k)[0] for k in range(depth.max() + 1)]
+
+
 def _ancestry(parent) -> np.ndarray:
     """The tree's (body, ancestor) matrix A (nbody, nbody): A[b, a] = 1 where a is b or a body
     above it, the world included. A sum down the tree (each body its parent's value plus its
-    own) is A x, a sum up the tree (each body its own plus its children's) Aᵀ x
-    (:func:`_tree_sum`)."""
+    own) is A x, a sum up the tree (each body its own plus its children's) Aᵀ x."""
     parent = np.asarray(parent)
     A = np.zeros((len(parent), len(parent)), np.float32)
     for b in range(len(parent)):
@@ -163,14 +170,39 @@ def _ancestry(parent) -> np.ndarray:
     return A
 
 
-def _tree_sum(A, x, down: bool):
-    """Per body, the sum of ``x`` (nbody, k) over the bodies above it and itself (``down``:
-    the root's value reaches every body) or below it and itself (up: the leaves' values reach
-    the root): one masked sum over the constant :func:`_ancestry` matrix, a single fused
-    reduction on a GPU where a sweep traces each level of the tree on its own (a gather and a
-    scatter per level) and a gather over the (body, ancestor) pairs writes them all out."""
+def _tree_sum_masked(parent, x, down: bool):
+    """:func:`_tree_sum` as one masked sum over the constant :func:`_ancestry` matrix."""
+    A = _ancestry(parent)
     A = jnp.asarray(A if down else A.T, x.dtype)
     return jnp.sum(A[:, :, None] * x[None, :, :], axis=1)
+
+
+def _tree_sum_levels(parent, x, down: bool):
+    """:func:`_tree_sum` as a sweep over the tree's levels (a gather and a scatter each)."""
+    parent = np.asarray(parent)
+    levels = _tree_levels(parent)
+    out = x
+    if down:
+        for ids in levels[1:]:
+            out = out.at[ids].set(out[parent[ids]] + x[ids])
+    else:
+        for lo, hi in zip(levels[-2::-1], levels[:0:-1]):   # (parent level, child level), leaves up
+            pos = np.searchsorted(lo, parent[hi])
+            out = out.at[lo].set(x[lo] + jax.ops.segment_sum(out[hi], pos, len(lo)))
+    return out
+
+
+def _tree_sum(parent, x, down: bool):
+    """Per body, the sum of ``x`` (nbody, k) over the bodies above it and itself (``down``:
+    the root's value reaches every body) or below it and itself (up: the leaves' values reach
+    the root). On a GPU one masked sum over the constant (nbody, nbody) ancestry matrix, which
+    XLA fuses into a single reduction (a level-by-level sweep is a gather and a scatter per
+    level, a gather over the (body, ancestor) pairs writes them all out: the full step 7–23 %
+    slower, RESULTS §4); on the CPU the level sweep, where XLA does not fuse the masked sum's
+    product into its reduction (the gpu config's update 1.9× slower on 2 cores)."""
+    return jax.lax.platform_dependent(
+        x, cpu=lambda x: _tree_sum_levels(parent, x, down),
+        default=lambda x: _tree_sum_masked(parent, x, down))
 
 
 def _inert_mul(i, v):
@@ -198,14 +230,13 @@ def _rne(m, d, cinert, qacc):
     g = jnp.zeros(3, d.cdof.dtype) if m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_GRAVITY \
         else -m.opt.gravity
     g6 = jnp.concatenate([jnp.zeros(3, g.dtype), g])
-    tree = _ancestry(parent)
     # per body: Σ over its dofs of cdof_dot q̇ + cdof q̈; the world's entry is gravity
     own = jax.ops.segment_sum(d.cdof_dot * d.qvel[:, None] + d.cdof * qacc[:, None],
                               jnp.asarray(dof_body), nbody)
-    cacc = _tree_sum(tree, own.at[0].set(g6), down=True)
+    cacc = _tree_sum(parent, own.at[0].set(g6), down=True)
     loc = jax.vmap(lambda i, a, v: _inert_mul(i, a) + _motion_cross_force(v, _inert_mul(i, v)))(
         cinert, cacc, d.cvel)
-    cfrc = _tree_sum(tree, loc, down=False)
+    cfrc = _tree_sum(parent, loc, down=False)
     return jax.vmap(jnp.dot)(d.cdof, cfrc[dof_body])
 
 
@@ -250,7 +281,7 @@ def com_velocity(m, d):
     nbody = len(parent)
     v = d.cdof * d.qvel[:, None]                                     # (nv, 6)
     body_v = jax.ops.segment_sum(v, jnp.asarray(dof_body), nbody)
-    cvel = _tree_sum(_ancestry(parent), body_v, down=True)          # the world's row is zero
+    cvel = _tree_sum(parent, body_v, down=True)                     # the world's row is zero
     vpad = jnp.concatenate([v, jnp.zeros((1, 6), v.dtype)])
     pre = cvel[parent[dof_body]] + jnp.sum(vpad[idx], axis=1)
     cdof_dot = jax.vmap(_motion_cross)(pre, d.cdof)
