@@ -197,9 +197,10 @@ def _tree_sum(parent, x, down: bool):
     the root's value reaches every body) or below it and itself (up: the leaves' values reach
     the root). On a GPU one masked sum over the constant (nbody, nbody) ancestry matrix, which
     XLA fuses into a single reduction (a level-by-level sweep is a gather and a scatter per
-    level, a gather over the (body, ancestor) pairs writes them all out: the full step 7–23 %
-    slower, RESULTS §4); on the CPU the level sweep, where XLA does not fuse the masked sum's
-    product into its reduction (the gpu config's update 1.9× slower on 2 cores)."""
+    level, a gather over the (body, ancestor) pairs writes them all out: with the sweep the
+    JAX implementation's full step is 7–9 % slower on an H100, the Warp path's 2–4 %, RESULTS
+    §4); on the CPU the level sweep, where XLA does not fuse the masked sum's product into its
+    reduction (the gpu config's update 1.9× slower on 2 cores)."""
     return jax.lax.platform_dependent(
         x, cpu=lambda x: _tree_sum_levels(parent, x, down),
         default=lambda x: _tree_sum_masked(parent, x, down))
