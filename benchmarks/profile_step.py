@@ -11,8 +11,8 @@ control steps with ``jax.profiler.trace(create_perfetto_trace=True)`` and reads 
 * kernels launched per control step, their mean duration, and the device-busy fraction
   (union of kernel intervals over the wall time of the call): a step made of many short
   kernels with idle gaps between them is launch/latency-bound, not bandwidth- or FLOP-bound;
-* the kernels that take the most device time, by name (XLA fusion names);
-* device time per stage of the control step (``by_stage``: the stage each kernel's HLO
+* the kernels that take the most GPU time, by name (XLA fusion names);
+* GPU time per stage of the control step (``by_stage``: the stage each kernel's HLO
   instruction was traced in, as ``benchmarks/compile_time.py`` names them; ``warp``: MuJoCo
   Warp's own kernels, launched from its FFI calls; ``library``: cuBLAS and other kernels that
   no instruction of the program names).
@@ -91,13 +91,11 @@ def kernel_stages(hlo_text: str) -> dict:
 
 def _stage_of(e: dict, stages: dict) -> str:
     args = e.get("args") or {}
-    for key in ("hlo_op", "long_name", "name"):
-        v = args.get(key)
-        if isinstance(v, str) and _sanitize(v.split(" ")[0].lstrip("%")) in stages:
-            return stages[_sanitize(v.split(" ")[0].lstrip("%"))]
-    n = _sanitize(e["name"])
-    if n in stages:
-        return stages[n]
+    names = [args.get(key) for key in ("hlo_op", "long_name", "name")] + [e["name"]]
+    for v in names:
+        n = _sanitize(v.split(" ")[0].lstrip("%")) if isinstance(v, str) else None
+        if n in stages:
+            return stages[n]
     return "warp" if "cuda_kernel" in e["name"] else "library"
 
 
@@ -130,16 +128,14 @@ def summarize_trace(trace_dir: Path, steps: int, top: int = 12, stages: dict | N
     t1 = max(e["ts"] + e["dur"] for e in kern)
     busy = _union([(e["ts"], e["ts"] + e["dur"]) for e in kern])
     by = collections.defaultdict(lambda: [0, 0.0])
-    st = collections.defaultdict(float)                   # device time per stage
-    name_st = collections.defaultdict(collections.Counter)    # per kernel name, per stage
+    name_st = collections.defaultdict(collections.Counter)    # per kernel name, µs per stage
     for e in kern:
         by[e["name"]][0] += 1
         by[e["name"]][1] += e["dur"]
-        k = _stage_of(e, stages or {})
-        st[k] += e["dur"]
-        name_st[e["name"]][k] += e["dur"]
+        name_st[e["name"]][_stage_of(e, stages or {})] += e["dur"]
     tot = sum(v[1] for v in by.values())
     tops = sorted(by.items(), key=lambda kv: -kv[1][1])[:top]
+    st = sum(name_st.values(), collections.Counter())
     by_stage = {k: dict(us_per_step=round(v / steps, 2), share=round(v / tot, 4))
                 for k, v in sorted(st.items(), key=lambda kv: -kv[1])}
     return dict(by_stage=by_stage, kernels=len(kern), kernels_per_step=len(kern) / steps,

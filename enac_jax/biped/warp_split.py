@@ -17,7 +17,8 @@ edited; the two functions are built once, on the first use. ``step2(m, step1(m, 
 
 The construction reads two private names of ``mujoco.mjx.warp.forward`` (``_step_shim``, the
 generated function before ``ffi.format_args_for_warp``, and ``_step_jax_impl``); where they are
-missing, :func:`available` says so and the caller keeps ``mjx.step``.
+missing, :func:`available` says so (the Episode then refuses ``sim.warp_kinematics: step1``
+with a ConfigError; ``warp`` keeps ``mjx.step``).
 """
 from __future__ import annotations
 
